@@ -1,0 +1,1 @@
+"""What USD loads for minwarp: the scene adapter (stage -> SceneSnapshot) and, later, the schema."""
