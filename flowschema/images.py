@@ -1,0 +1,95 @@
+"""Final images: scene-linear RGBA EXR with the colour space tagged, and sRGB PNG previews.
+
+RGBA is premultiplied: RGB is the pixel's average radiance over all its samples (misses count
+as black), A the fraction of samples that hit a surface (coverage), which is what a compositor
+needs to merge the render over a plate. The EXR carries ``oiio:ColorSpace = lin_rec709_scene``
+(the colour-interop attribute); the PNG is sRGB-encoded, clamped to [0, 1].
+Both are written to a temporary name and renamed into place.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import OpenImageIO as oiio
+
+from flowschema.exr_io import atomic_write
+from usd_plugin.errors import MinwarpError
+
+LINEAR_COLORSPACE = "lin_rec709_scene"
+
+
+def srgb_encode(linear: np.ndarray) -> np.ndarray:
+    """sRGB OETF of linear values, clamped to [0, 1] first; float64 out."""
+    x = np.clip(np.asarray(linear, np.float64), 0.0, 1.0)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
+
+
+def srgb_decode(encoded: np.ndarray) -> np.ndarray:
+    """sRGB EOTF: encoded [0, 1] → linear, float64."""
+    x = np.asarray(encoded, np.float64)
+    return np.where(x <= 0.04045, x / 12.92, np.power((x + 0.055) / 1.055, 2.4))
+
+
+def write_exr(path, rgba: np.ndarray, metadata: dict[str, str] | None = None) -> Path:
+    """Write (H, W, 4) float RGBA as a float32 ZIP EXR tagged scene-linear Rec.709."""
+    rgba = np.ascontiguousarray(rgba, np.float32)
+    h, w, c = rgba.shape
+    spec = oiio.ImageSpec(w, h, c, oiio.FLOAT)
+    spec.channelnames = ("R", "G", "B", "A")[:c]
+    if c == 4:
+        spec.alpha_channel = 3
+    spec.attribute("compression", "zip")
+    spec.attribute("oiio:ColorSpace", LINEAR_COLORSPACE)
+    for k, v in (metadata or {}).items():
+        spec.attribute(k, str(v))
+    _write(Path(path), spec, rgba)
+    return Path(path)
+
+
+def write_png(path, rgba: np.ndarray) -> Path:
+    """sRGB 8-bit PNG preview of linear premultiplied RGBA, composited over black."""
+    rgba = np.asarray(rgba, np.float64)
+    rgb = srgb_encode(rgba[..., :3])
+    out = np.round(rgb * 255.0).astype(np.uint8)
+    h, w = out.shape[:2]
+    spec = oiio.ImageSpec(w, h, 3, oiio.UINT8)
+    spec.attribute("oiio:ColorSpace", "srgb_rec709_scene")
+    _write(Path(path), spec, out)
+    return Path(path)
+
+
+def read_rgba(path) -> np.ndarray:
+    """(H, W, 4) float32 from any image OpenImageIO reads (alpha 1 when absent)."""
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise MinwarpError(f"{path}: cannot read image ({oiio.geterror()})")
+    try:
+        px = inp.read_image(oiio.FLOAT)
+    finally:
+        inp.close()
+    if px.ndim == 2:
+        px = px[..., None]
+    if px.shape[2] >= 4:
+        return px[..., :4].astype(np.float32)
+    rgb = np.repeat(px, 3, axis=2) if px.shape[2] == 1 else px[..., :3]
+    return np.concatenate([rgb, np.ones(rgb.shape[:2] + (1,), np.float32)], axis=2).astype(np.float32)
+
+
+def preview_path(path) -> Path:
+    """The PNG preview written beside an EXR: ``name.exr`` → ``name.png``."""
+    return Path(path).with_suffix(".png")
+
+
+def _write(path: Path, spec: oiio.ImageSpec, pixels: np.ndarray) -> None:
+    def write(tmp: Path) -> None:
+        out = oiio.ImageOutput.create(str(tmp))
+        if out is None or not out.open(str(tmp), spec):
+            raise MinwarpError(f"{path}: cannot write image ({oiio.geterror()})")
+        ok = out.write_image(pixels)
+        out.close()
+        if not ok:
+            raise MinwarpError(f"{path}: cannot write image ({out.geterror()})")
+
+    atomic_write(path, write)

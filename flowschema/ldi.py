@@ -1,0 +1,185 @@
+"""The root layered depth image (paper §3.1) and its multi-part EXR file.
+
+An :class:`Ldi` holds L layers of the root sample's pinhole image, front to back along each
+primary ray. All per-pixel arrays have leading shape ``(L, H, W)``; row 0 is the top of the
+image. Empty pixels of a layer have ``object_id == -1``, ``depth == inf`` and zeros elsewhere.
+
+EXR layout (one part per layer, named ``layer0``, ``layer1``, ...; ZIP compressed):
+
+========================  =======  =====================================================
+channels                  type     meaning
+========================  =======  =====================================================
+R, G, B                   FLOAT    radiance, scene-linear Rec.709 (lin_rec709_scene)
+A                         FLOAT    coverage: 1 where the layer has a surface, else 0
+Z                         FLOAT    camera depth ``-z_camera``, scene units; inf if empty
+P.X, P.Y, P.Z             FLOAT    world position, scene units
+N.X, N.Y, N.Z             FLOAT    outward geometric normal, world space, unit
+albedo.R, .G, .B          FLOAT    diffuse albedo, linear
+objectId                  UINT     object id + 1 (0 = empty); ids index ``object_paths``
+primId                    UINT     triangle index within the object
+bary.u, bary.v            FLOAT    barycentrics: p = (1-u-v) p0 + u p1 + v p2
+light<i>.E.R, .G, .B      FLOAT    light i's unshadowed irradiance at its root sample
+light<i>.V                FLOAT    light i's visibility in [0, 1]
+========================  =======  =====================================================
+
+Every part's header carries ``minwarp:metadata`` (JSON): format version, resolution, root
+time code, frame, the root camera, light prim paths and kinds, object prim paths, shading mode
+and the scene file. Round trips are exact (float32 and uint32 are stored as they are).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from flowschema import exr_io
+from usd_plugin.errors import MinwarpError
+from usd_plugin.snapshot import CameraState
+
+LDI_FORMAT_VERSION = 1
+
+
+@dataclass
+class Ldi:
+    """Root LDI: L layers of (H, W) pixels, float32 unless stated."""
+
+    color: np.ndarray  # (L, H, W, 3) radiance, linear
+    depth: np.ndarray  # (L, H, W) camera depth, scene units, inf if empty
+    position: np.ndarray  # (L, H, W, 3) world, scene units
+    normal: np.ndarray  # (L, H, W, 3) world, unit, outward
+    albedo: np.ndarray  # (L, H, W, 3) linear
+    object_id: np.ndarray  # (L, H, W) int32, -1 if empty
+    prim_id: np.ndarray  # (L, H, W) int32, triangle index in the object, -1 if empty
+    bary: np.ndarray  # (L, H, W, 2)
+    irradiance: np.ndarray  # (L, H, W, n_lights, 3) unshadowed, per light
+    visibility: np.ndarray  # (L, H, W, n_lights) in [0, 1]
+    camera: CameraState
+    time: float  # USD time code of the root sample (shutter centre)
+    frame: float  # the frame whose shutter interval this is
+    light_paths: tuple[str, ...] = ()
+    light_kinds: tuple[str, ...] = ()
+    object_paths: tuple[str, ...] = ()
+    shading: str = "lit"
+    scene_path: str = ""
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def layer_count(self) -> int:
+        return int(self.depth.shape[0])
+
+    @property
+    def height(self) -> int:
+        return int(self.depth.shape[1])
+
+    @property
+    def width(self) -> int:
+        return int(self.depth.shape[2])
+
+    @property
+    def coverage(self) -> np.ndarray:
+        """(L, H, W) bool: where each layer has a surface."""
+        return self.object_id >= 0
+
+    def metadata(self) -> dict:
+        cam = asdict(self.camera)
+        cam["world_from_camera"] = np.asarray(self.camera.world_from_camera).tolist()
+        return {
+            "format": "minwarp.ldi",
+            "version": LDI_FORMAT_VERSION,
+            "resolution": [self.width, self.height],
+            "layers": self.layer_count,
+            "time": self.time,
+            "frame": self.frame,
+            "camera": cam,
+            "light_paths": list(self.light_paths),
+            "light_kinds": list(self.light_kinds),
+            "object_paths": list(self.object_paths),
+            "shading": self.shading,
+            "scene_path": self.scene_path,
+            "extra": self.extra,
+        }
+
+    def write_exr(self, path) -> Path:
+        """Write the multi-part EXR described in the module docstring (atomically)."""
+        parts = [(f"layer{k}", self._layer_channels(k)) for k in range(self.layer_count)]
+        return exr_io.write_parts(path, parts, self.metadata())
+
+    def _layer_channels(self, k: int) -> dict[str, np.ndarray]:
+        f = lambda a: np.ascontiguousarray(a, np.float32)  # noqa: E731
+        ch = {}
+        for i, c in enumerate("RGB"):
+            ch[c] = f(self.color[k, ..., i])
+            ch[f"albedo.{c}"] = f(self.albedo[k, ..., i])
+        ch["A"] = f(self.coverage[k])
+        ch["Z"] = f(self.depth[k])
+        for i, c in enumerate("XYZ"):
+            ch[f"P.{c}"] = f(self.position[k, ..., i])
+            ch[f"N.{c}"] = f(self.normal[k, ..., i])
+        ch["objectId"] = (self.object_id[k].astype(np.int64) + 1).astype(np.uint32)
+        ch["primId"] = np.maximum(self.prim_id[k], 0).astype(np.uint32)
+        ch["bary.u"] = f(self.bary[k, ..., 0])
+        ch["bary.v"] = f(self.bary[k, ..., 1])
+        for li in range(self.visibility.shape[-1]):
+            for i, c in enumerate("RGB"):
+                ch[f"light{li}.E.{c}"] = f(self.irradiance[k, ..., li, i])
+            ch[f"light{li}.V"] = f(self.visibility[k, ..., li])
+        return ch
+
+    @classmethod
+    def read_exr(cls, path) -> "Ldi":
+        """Read a file written by :meth:`write_exr`; MinwarpError naming the file if it is not one."""
+        parts, meta = exr_io.read_parts(path)
+        if meta.get("format") != "minwarp.ldi":
+            raise MinwarpError(f"{path}: not a minwarp LDI file (format {meta.get('format')!r})")
+        if int(meta.get("version", 0)) > LDI_FORMAT_VERSION:
+            raise MinwarpError(
+                f"{path}: LDI format version {meta['version']} is newer than this minwarp "
+                f"supports ({LDI_FORMAT_VERSION}); upgrade minwarp"
+            )
+        n_lights = len(meta["light_paths"])
+        try:
+            layers = [_layer_arrays(ch, n_lights) for _, ch in parts]
+        except KeyError as err:
+            raise MinwarpError(f"{path}: LDI part lacks channel {err.args[0]}") from None
+        stack = {k: np.stack([l[k] for l in layers]) for k in layers[0]}
+        cam = dict(meta["camera"])
+        cam["world_from_camera"] = np.asarray(cam["world_from_camera"], np.float64)
+        cam["clipping_range"] = tuple(cam["clipping_range"])
+        return cls(
+            **stack,
+            camera=CameraState(**cam),
+            time=float(meta["time"]),
+            frame=float(meta["frame"]),
+            light_paths=tuple(meta["light_paths"]),
+            light_kinds=tuple(meta["light_kinds"]),
+            object_paths=tuple(meta["object_paths"]),
+            shading=meta["shading"],
+            scene_path=meta["scene_path"],
+            extra=meta.get("extra", {}),
+        )
+
+
+def _layer_arrays(ch: dict[str, np.ndarray], n_lights: int) -> dict[str, np.ndarray]:
+    obj = ch["objectId"].astype(np.int64) - 1
+    empty = obj < 0
+    h, w = obj.shape
+    irr = np.zeros((h, w, n_lights, 3), np.float32)
+    vis = np.zeros((h, w, n_lights), np.float32)
+    for li in range(n_lights):
+        for i, c in enumerate("RGB"):
+            irr[..., li, i] = ch[f"light{li}.E.{c}"]
+        vis[..., li] = ch[f"light{li}.V"]
+    return {
+        "color": np.stack([ch[c] for c in "RGB"], axis=-1),
+        "depth": ch["Z"],
+        "position": np.stack([ch[f"P.{c}"] for c in "XYZ"], axis=-1),
+        "normal": np.stack([ch[f"N.{c}"] for c in "XYZ"], axis=-1),
+        "albedo": np.stack([ch[f"albedo.{c}"] for c in "RGB"], axis=-1),
+        "object_id": obj.astype(np.int32),
+        "prim_id": np.where(empty, -1, ch["primId"].astype(np.int64)).astype(np.int32),
+        "bary": np.stack([ch["bary.u"], ch["bary.v"]], axis=-1),
+        "irradiance": irr,
+        "visibility": vis,
+    }

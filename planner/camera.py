@@ -1,0 +1,149 @@
+"""Thin-lens camera model: primary rays and projection (paper §4.2.4, the matrix A(u, v, t)).
+
+One model serves the LDI render, the ground-truth ray tracer and (later) the camera flow, so
+the three agree by construction.
+
+Conventions (DESIGN.md "Conventions"):
+- camera space is USD's (looks down -Z, +Y up); *depth* is ``-z_camera`` in scene units;
+- screen space is pixels, x right, y down; the centre of pixel (i, j) is (i + 0.5, j + 0.5);
+- the horizontal aperture sets the horizontal field of view, the vertical one follows the
+  image aspect ratio;
+- the lens sample ``(lens_u, lens_v)`` in [-1, 1]^2 maps to the unit disk by Shirley and Chiu's
+  concentric map, then to the aperture of radius ``CameraState.lens_radius``; the focal plane
+  is planar at ``z = -focus_distance``.
+All maths here is float64.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from usd_plugin.snapshot import CameraState
+
+
+def concentric_disk(u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Map [-1, 1]^2 onto the unit disk, area-preserving (Shirley & Chiu 1997).
+
+    ``(0, 0)`` maps to the centre. Inputs and outputs are float64 arrays of one shape.
+    """
+    u = np.asarray(u, np.float64)
+    v = np.asarray(v, np.float64)
+    r = np.where(np.abs(u) > np.abs(v), u, v)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        theta = np.where(
+            np.abs(u) > np.abs(v),
+            (np.pi / 4.0) * (v / u),
+            np.pi / 2.0 - (np.pi / 4.0) * (u / v),
+        )
+    theta = np.where((u == 0.0) & (v == 0.0), 0.0, theta)
+    return r * np.cos(theta), r * np.sin(theta)
+
+
+@dataclass(frozen=True)
+class ThinLensCamera:
+    """A :class:`CameraState` bound to an image size.
+
+    ``film_x``/``film_y`` are film-plane coordinates at distance ``focal_length`` in front of
+    the pinhole, in scene units.
+    """
+
+    state: CameraState
+    width: int
+    height: int
+
+    @property
+    def vertical_aperture(self) -> float:
+        return self.state.vertical_aperture_for(self.width, self.height)
+
+    @property
+    def lens_radius(self) -> float:
+        return self.state.lens_radius
+
+    @property
+    def focus_distance(self) -> float:
+        """Distance of the focal plane in scene units (``focal_length``-free fallback: 1)."""
+        d = self.state.focus_distance
+        return d if d > 0.0 else 1.0
+
+    def film_from_screen(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Screen pixels → film-plane coordinates (scene units)."""
+        s = self.state
+        x_ndc = 2.0 * np.asarray(x, np.float64) / self.width - 1.0
+        y_ndc = 1.0 - 2.0 * np.asarray(y, np.float64) / self.height
+        return (
+            x_ndc * 0.5 * s.horizontal_aperture + s.horizontal_aperture_offset,
+            y_ndc * 0.5 * self.vertical_aperture + s.vertical_aperture_offset,
+        )
+
+    def screen_from_film(self, fx: np.ndarray, fy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Film-plane coordinates (scene units) → screen pixels."""
+        s = self.state
+        x_ndc = (fx - s.horizontal_aperture_offset) / (0.5 * s.horizontal_aperture)
+        y_ndc = (fy - s.vertical_aperture_offset) / (0.5 * self.vertical_aperture)
+        return (x_ndc + 1.0) * 0.5 * self.width, (1.0 - y_ndc) * 0.5 * self.height
+
+    def lens_point(self, lens_u, lens_v) -> np.ndarray:
+        """Lens samples in [-1, 1]^2 → points on the aperture, camera space, (..., 3) float64."""
+        dx, dy = concentric_disk(lens_u, lens_v)
+        r = self.lens_radius
+        return np.stack([dx * r, dy * r, np.zeros_like(dx)], axis=-1)
+
+    def camera_rays(self, x, y, lens_u=0.0, lens_v=0.0) -> tuple[np.ndarray, np.ndarray]:
+        """Rays through screen positions (pixels) and lens samples, in camera space.
+
+        Returns origins and unit directions, (n, 3) float64 each.
+        """
+        fx, fy = self.film_from_screen(x, y)
+        f = self.state.focal_length
+        pinhole = np.stack([fx, fy, np.full_like(fx, -f)], axis=-1)
+        if self.lens_radius <= 0.0:
+            origin = np.zeros_like(pinhole)
+            direction = pinhole
+        else:
+            focus = pinhole * (self.focus_distance / f)
+            origin = np.broadcast_to(self.lens_point(lens_u, lens_v), focus.shape)
+            direction = focus - origin
+        direction = direction / np.linalg.norm(direction, axis=-1, keepdims=True)
+        return np.ascontiguousarray(origin), direction
+
+    def world_rays(self, x, y, lens_u=0.0, lens_v=0.0, world_from_camera=None):
+        """:meth:`camera_rays` moved to world space by ``world_from_camera`` (default: the state's)."""
+        m = self.state.world_from_camera if world_from_camera is None else world_from_camera
+        o, d = self.camera_rays(x, y, lens_u, lens_v)
+        return o @ m[:3, :3].T + m[:3, 3], _normalize(d @ m[:3, :3].T)
+
+    def project(self, points_camera: np.ndarray, lens_u=0.0, lens_v=0.0) -> np.ndarray:
+        """Camera-space points → (screen x, screen y, depth), (..., 3) float64.
+
+        The screen position is where the ray from the lens point through the 3D point crosses
+        the focal plane, seen through the pinhole: the exact inverse of :meth:`camera_rays`.
+        Depth is ``-z`` (scene units); points at or behind ``z = 0`` give non-finite x, y.
+        """
+        p = np.asarray(points_camera, np.float64)
+        depth = -p[..., 2]
+        f = self.state.focal_length
+        if self.lens_radius <= 0.0:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                fx = f * p[..., 0] / depth
+                fy = f * p[..., 1] / depth
+        else:
+            lens = self.lens_point(lens_u, lens_v)
+            d_f = self.focus_distance
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = d_f / depth
+            q = lens + (p - lens) * t[..., None]
+            fx = f * q[..., 0] / d_f
+            fy = f * q[..., 1] / d_f
+        sx, sy = self.screen_from_film(fx, fy)
+        return np.stack([sx, sy, depth], axis=-1)
+
+    def pixel_centres(self) -> tuple[np.ndarray, np.ndarray]:
+        """Screen coordinates of all pixel centres, row-major, (H*W,) float64 each."""
+        ys, xs = np.mgrid[0 : self.height, 0 : self.width]
+        return xs.ravel() + 0.5, ys.ravel() + 0.5
+
+
+def _normalize(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)

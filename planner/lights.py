@@ -1,0 +1,141 @@
+"""Light sampling and unshadowed irradiance (paper §4.2.2: light samples of the area light).
+
+A light sample ``(light_u, light_v)`` in [-1, 1]^2 (DESIGN.md sample domain) picks one point
+(or, for a distant light, one direction) of every area light; ``(0, 0)`` is the light's centre,
+the root sample the LDI is shaded with. Averaging the irradiance of point samples uniform over
+the parameter square gives the area light's irradiance:
+
+- rect: ``x = u w / 2, y = v h / 2`` on the local XY plane, emitting towards -Z;
+- disk: the concentric map of ``(u, v)`` times the radius, emitting towards -Z;
+- sphere: a disk of the sphere's radius facing the snapshot's bounds centre (a fixed
+  parametrisation shared by all pixels, so shadow flow has one light position per sample),
+  emitting with the sphere's projected area ``pi r^2`` in every direction;
+- distant: a direction inside the cone of half-angle ``angle / 2`` around -Z;
+- dome: constant radiance from the upper hemisphere of every surface point: its visibility is
+  ambient occlusion, estimated with cosine-weighted rays (:func:`cosine_directions`).
+
+All geometry is world space, scene units, float64. Irradiance is ``radiance x cos x area / d^2``
+per point sample; colours are linear RGB.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.camera import concentric_disk
+from usd_plugin.snapshot import Light, SceneSnapshot
+
+
+@dataclass(frozen=True)
+class LightSample:
+    """Where one light is at n light samples (one per shading point).
+
+    For positional lights ``position`` is (n, 3) and ``direction`` None; for distant lights
+    ``direction`` is (n, 3), unit vectors *towards* the light, and ``position`` None.
+    ``normal`` is the emitting side's (3,) unit normal (rect / disk) or None (isotropic).
+    ``area`` (scene units^2) turns radiance into intensity; for distant lights it is 1.
+    """
+
+    position: np.ndarray | None
+    direction: np.ndarray | None
+    normal: np.ndarray | None
+    area: float
+    radiance: np.ndarray  # (3,) float64
+
+
+def sample_light(light: Light, u, v, scene_centre: np.ndarray) -> LightSample:
+    """The light's points (or directions) at light samples ``(u, v)`` in [-1, 1]^2, (n,) each."""
+    u = np.atleast_1d(np.asarray(u, np.float64))
+    v = np.atleast_1d(np.asarray(v, np.float64))
+    m = light.world_from_light
+    axes = m[:3, :3]
+    origin = m[:3, 3]
+    dx, dy = concentric_disk(u, v)
+    zero = np.zeros_like(dx)
+    if light.kind == "distant":
+        tan_half = np.tan(np.radians(light.angle) * 0.5)
+        local = np.stack([dx * tan_half, dy * tan_half, np.ones_like(dx)], axis=-1)  # +Z: to light
+        d = local @ axes.T
+        return LightSample(None, d / np.linalg.norm(d, axis=-1, keepdims=True), None, 1.0, light.radiance)
+    sx, sy = np.linalg.norm(axes[:, 0]), np.linalg.norm(axes[:, 1])
+    if light.kind == "rect":
+        local = np.stack([0.5 * u * light.width, 0.5 * v * light.height, zero], axis=-1)
+        area = light.width * light.height * sx * sy
+        return LightSample(origin + local @ axes.T, None, _unit(-axes[:, 2]), area, light.radiance)
+    if light.kind == "disk":
+        local = np.stack([dx * light.radius, dy * light.radius, zero], axis=-1)
+        area = np.pi * light.radius**2 * sx * sy
+        return LightSample(origin + local @ axes.T, None, _unit(-axes[:, 2]), area, light.radiance)
+    if light.kind == "sphere":
+        radius = light.radius * float(np.cbrt(abs(np.linalg.det(axes))))
+        area = np.pi * radius**2 if radius > 0.0 else 1.0  # radius 0: intensity = radiance
+        if not light.is_area:
+            return LightSample(np.broadcast_to(origin, (u.size, 3)), None, None, area, light.radiance)
+        towards = scene_centre - origin
+        w = _unit(towards) if np.linalg.norm(towards) > 0.0 else np.array([0.0, 0.0, 1.0])
+        a, b = _basis(w)
+        p = origin + radius * (dx[:, None] * a + dy[:, None] * b)
+        return LightSample(p, None, None, area, light.radiance)
+    raise ValueError(f"sample_light: {light.kind} lights have no light sample")
+
+
+def irradiance(sample: LightSample, position: np.ndarray, normal: np.ndarray):
+    """Unshadowed irradiance at surfaces from one light sample per surface point.
+
+    position, normal: (n, 3) float64 world space (normal facing the viewer); the sample's
+    arrays are (n, 3) or broadcast to it. Returns (irradiance (n, 3) float64, unit direction to
+    the light (n, 3), distance to the light (n,), inf for distant lights).
+    """
+    radiance = np.asarray(sample.radiance, np.float64)
+    if sample.direction is not None:
+        to_light = np.broadcast_to(sample.direction, position.shape)
+        cos_s = np.clip(np.einsum("ij,ij->i", normal, to_light), 0.0, None)
+        return cos_s[:, None] * radiance[None, :], to_light, np.full(position.shape[0], np.inf)
+    delta = sample.position - position
+    dist2 = np.maximum(np.einsum("ij,ij->i", delta, delta), 1e-300)
+    dist = np.sqrt(dist2)
+    to_light = delta / dist[:, None]
+    cos_s = np.clip(np.einsum("ij,ij->i", normal, to_light), 0.0, None)
+    cos_l = 1.0 if sample.normal is None else np.clip(-(to_light @ sample.normal), 0.0, None)
+    e = sample.area * cos_s * cos_l / dist2
+    return e[:, None] * radiance[None, :], to_light, dist
+
+
+def dome_irradiance(light: Light) -> np.ndarray:
+    """(3,) unshadowed irradiance of a constant dome on any surface: ``pi L``."""
+    return np.pi * np.asarray(light.radiance, np.float64)
+
+
+def cosine_directions(normal: np.ndarray, xi: np.ndarray) -> np.ndarray:
+    """Cosine-weighted hemisphere directions about ``normal`` (n, 3) from ``xi`` (n, 2) in [0, 1)."""
+    dx, dy = concentric_disk(2.0 * xi[:, 0] - 1.0, 2.0 * xi[:, 1] - 1.0)
+    dz = np.sqrt(np.clip(1.0 - dx * dx - dy * dy, 0.0, None))
+    a, b = _basis_many(normal)
+    d = dx[:, None] * a + dy[:, None] * b + dz[:, None] * normal
+    return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
+def scene_centre(snapshot: SceneSnapshot) -> np.ndarray:
+    lo, hi = snapshot.bounds()
+    return 0.5 * (lo + hi)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v)
+
+
+def _basis(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    a, b = _basis_many(w[None, :])
+    return a[0], b[0]
+
+
+def _basis_many(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Orthonormal tangents of unit normals (n, 3) (Duff et al. 2017)."""
+    sign = np.where(n[:, 2] >= 0.0, 1.0, -1.0)
+    a = -1.0 / (sign + n[:, 2])
+    b = n[:, 0] * n[:, 1] * a
+    t = np.stack([1.0 + sign * n[:, 0] ** 2 * a, sign * b, -sign * n[:, 0]], axis=-1)
+    s = np.stack([b, sign + n[:, 1] ** 2 * a, -n[:, 1]], axis=-1)
+    return t, s

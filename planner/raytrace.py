@@ -1,0 +1,198 @@
+"""The embree scene of one snapshot: closest hits, all hits along a ray, shadow queries.
+
+embree (through embreex) works in float32; every hit it reports is re-intersected here in
+float64 against the item's float64 triangle (Möller–Trumbore), so distances, positions and
+barycentrics are float64-accurate and independent of where a re-cast ray started. Ray time is
+fixed in embree: a moving scene is one :class:`RayScene` per time (DESIGN.md, embree facts).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from embreex import mesh_construction, rtcore_scene
+
+from usd_plugin.snapshot import MeshItem, SceneSnapshot
+
+#: rays per embree call; bounds the temporary memory of a batch (~200 B per ray)
+RAY_BATCH = 1 << 20
+#: re-casts allowed per layer to step over repeated hits of one surface
+MAX_REPEATS = 8
+
+
+@dataclass
+class Hits:
+    """Closest hits of n rays; misses have ``item = -1`` and ``t = inf``.
+
+    t: (n,) float64 ray parameter in scene units along unit directions;
+    item: (n,) int32 index into ``snapshot.meshes``; prim: (n,) int32 triangle index in the item;
+    bary: (n, 2) float64 (u, v) with p = (1 - u - v) p0 + u p1 + v p2.
+    """
+
+    t: np.ndarray
+    item: np.ndarray
+    prim: np.ndarray
+    bary: np.ndarray
+
+    @property
+    def hit(self) -> np.ndarray:
+        return self.item >= 0
+
+
+class RayScene:
+    """An embree scene built from a :class:`SceneSnapshot` (one embree geometry per item)."""
+
+    def __init__(self, snapshot: SceneSnapshot):
+        self.snapshot = snapshot
+        self._scene = rtcore_scene.EmbreeScene()
+        self._items: list[MeshItem] = []
+        self._geom_to_item: list[int] = []
+        for index, item in enumerate(snapshot.meshes):
+            if item.triangle_count == 0:
+                continue
+            vertices = np.ascontiguousarray(item.points, dtype=np.float32)
+            indices = np.ascontiguousarray(item.triangles, dtype=np.int32)
+            mesh_construction.TriangleMesh(self._scene, vertices, indices)
+            self._geom_to_item.append(index)
+        self._geom_to_item_arr = np.asarray(self._geom_to_item + [-1], np.int32)
+        lo, hi = snapshot.bounds()
+        #: scene extent in scene units; sets the absolute part of ray offsets
+        self.extent = float(np.max(hi - lo)) if np.all(np.isfinite(hi - lo)) else 1.0
+
+    # -- queries -----------------------------------------------------------------------------
+
+    def intersect(self, origins: np.ndarray, directions: np.ndarray, tmax=None) -> Hits:
+        """Closest hits of rays (n, 3) float64 origins and unit directions; ``tmax`` (n,) optional."""
+        n = origins.shape[0]
+        t = np.full(n, np.inf)
+        item = np.full(n, -1, np.int32)
+        prim = np.full(n, -1, np.int32)
+        bary = np.zeros((n, 2))
+        for s in range(0, n, RAY_BATCH):
+            e = min(n, s + RAY_BATCH)
+            kwargs = {}
+            if tmax is not None:
+                kwargs["dists"] = np.ascontiguousarray(tmax[s:e], np.float32)
+            res = self._scene.run(
+                np.ascontiguousarray(origins[s:e], np.float32),
+                np.ascontiguousarray(directions[s:e], np.float32),
+                output=1,
+                **kwargs,
+            )
+            geom = res["geomID"]
+            ok = geom >= 0
+            item[s:e] = np.where(ok, self._geom_to_item_arr[geom], -1)
+            prim[s:e] = np.where(ok, res["primID"], -1)
+        hit = np.nonzero(item >= 0)[0]
+        if hit.size:
+            th, uv = self.refine(origins[hit], directions[hit], item[hit], prim[hit])
+            t[hit] = th
+            bary[hit] = uv
+        return Hits(t, item, prim, bary)
+
+    def occluded(self, origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray) -> np.ndarray:
+        """(n,) bool: whether anything lies on each ray before ``tmax`` (scene units)."""
+        n = origins.shape[0]
+        out = np.zeros(n, bool)
+        for s in range(0, n, RAY_BATCH):
+            e = min(n, s + RAY_BATCH)
+            res = self._scene.run(
+                np.ascontiguousarray(origins[s:e], np.float32),
+                np.ascontiguousarray(directions[s:e], np.float32),
+                dists=np.ascontiguousarray(np.minimum(tmax[s:e], 3.0e38), np.float32),
+                query="OCCLUDED",
+            )
+            out[s:e] = np.asarray(res) >= 0
+        return out
+
+    def ray_offset(self, t: np.ndarray) -> np.ndarray:
+        """Step (scene units) past a hit at distance ``t`` that clears float32 self-hits."""
+        return 1.0e-5 * self.extent + 2.0e-6 * np.abs(t)
+
+    def all_hits(self, origins, directions, max_layers: int) -> list[Hits]:
+        """Every surface along each ray, front to back, up to ``max_layers`` (paper §3.1, LDI).
+
+        Rays are re-cast from just past each hit (a step growing with the distance from the
+        origin, :meth:`ray_offset`); a repeat of the previous layer's triangle, or a hit no
+        farther than one step beyond it (a ray through a shared edge), is skipped and the ray
+        re-cast. Returns one :class:`Hits` per non-empty layer, ``t`` measured from the
+        original origins.
+        """
+        n = origins.shape[0]
+        travelled = np.zeros(n)
+        last_key = np.full(n, -1, np.int64)
+        last_t = np.full(n, -np.inf)
+        active = np.arange(n)
+        layers: list[Hits] = []
+        for _ in range(max_layers):
+            layer = _empty_hits(n)
+            pending = active
+            for _retry in range(MAX_REPEATS):
+                if pending.size == 0:
+                    break
+                o = origins[pending] + directions[pending] * travelled[pending, None]
+                h = self.intersect(o, directions[pending])
+                t_abs = travelled[pending] + h.t
+                key = h.item.astype(np.int64) * (1 << 32) + h.prim
+                near = t_abs - last_t[pending] <= self.ray_offset(t_abs)
+                repeat = h.hit & ((key == last_key[pending]) | near)
+                accept = h.hit & ~repeat
+                idx = pending[accept]
+                layer.t[idx] = t_abs[accept]
+                layer.item[idx] = h.item[accept]
+                layer.prim[idx] = h.prim[accept]
+                layer.bary[idx] = h.bary[accept]
+                last_key[idx] = key[accept]
+                last_t[idx] = t_abs[accept]
+                moved = pending[h.hit]
+                travelled[moved] = t_abs[h.hit] + self.ray_offset(t_abs[h.hit])
+                pending = pending[repeat]
+            active = np.nonzero(layer.hit)[0]
+            if active.size == 0:
+                break
+            layers.append(layer)
+        return layers
+
+    # -- float64 geometry ----------------------------------------------------------------------
+
+    def triangle_points(self, item: np.ndarray, prim: np.ndarray) -> np.ndarray:
+        """(n, 3, 3) float64 corners of the given triangles."""
+        out = np.empty((item.shape[0], 3, 3))
+        for i in np.unique(item):
+            sel = item == i
+            m = self.snapshot.meshes[i]
+            out[sel] = m.points[m.triangles[prim[sel]]]
+        return out
+
+    def refine(self, origins, directions, item, prim):
+        """Float64 Möller–Trumbore on the hit triangles: (t (n,), bary (n, 2))."""
+        tri = self.triangle_points(item, prim)
+        e1 = tri[:, 1] - tri[:, 0]
+        e2 = tri[:, 2] - tri[:, 0]
+        pvec = np.cross(directions, e2)
+        det = np.einsum("ij,ij->i", e1, pvec)
+        det = np.where(np.abs(det) < 1e-300, 1e-300, det)
+        tvec = origins - tri[:, 0]
+        u = np.einsum("ij,ij->i", tvec, pvec) / det
+        qvec = np.cross(tvec, e1)
+        v = np.einsum("ij,ij->i", directions, qvec) / det
+        t = np.einsum("ij,ij->i", e2, qvec) / det
+        return t, np.stack([u, v], axis=-1)
+
+    def surface(self, hits: Hits, origins, directions):
+        """World position (n, 3), unit geometric normal (n, 3) of hit triangles (float64).
+
+        The normal is the triangle's outward one (counter-clockwise front); positions are
+        evaluated from barycentrics, not from ``o + t d``, so they lie on the triangle.
+        """
+        tri = self.triangle_points(hits.item, hits.prim)
+        u, v = hits.bary[:, 0:1], hits.bary[:, 1:2]
+        position = (1.0 - u - v) * tri[:, 0] + u * tri[:, 1] + v * tri[:, 2]
+        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-300)
+        return position, n
+
+
+def _empty_hits(n: int) -> Hits:
+    return Hits(np.full(n, np.inf), np.full(n, -1, np.int32), np.full(n, -1, np.int32), np.zeros((n, 2)))

@@ -1,0 +1,158 @@
+"""Lambert shading with ray-traced visibility, kept apart per light (paper §4.2.2, §6.4).
+
+The radiance of a surface point is ``albedo / pi * sum_l E_l V_l``: ``E_l`` is light l's
+unshadowed irradiance (linear RGB) and ``V_l`` in [0, 1] its visibility. The two are kept as
+separate channels so that shadow flow can warp visibility on its own; the LDI render and the
+ground-truth ray tracer both shade through :func:`shade`, so they agree by construction.
+Mode ``albedo`` (no lights) makes radiance = albedo, for comparisons of geometry and camera alone.
+
+Precision: float64 throughout; results are stored float32.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner import lights as lightlib
+from planner.raytrace import Hits, RayScene
+from usd_plugin.snapshot import Light, SceneSnapshot, Texture
+
+SHADING_MODES = ("lit", "albedo")
+
+
+@dataclass
+class Shading:
+    """Shading channels of n surface points.
+
+    albedo: (n, 3) linear RGB; irradiance: (n, n_lights, 3) unshadowed, per light;
+    visibility: (n, n_lights) in [0, 1].
+    """
+
+    albedo: np.ndarray
+    irradiance: np.ndarray
+    visibility: np.ndarray
+
+    def radiance(self, mode: str = "lit") -> np.ndarray:
+        """(n, 3) float64 outgoing radiance (Lambert), or the albedo in mode ``albedo``."""
+        if mode == "albedo":
+            return np.asarray(self.albedo, np.float64)
+        e = np.einsum("nlc,nl->nc", self.irradiance, self.visibility)
+        return self.albedo * e / np.pi
+
+
+def shaded_lights(snapshot: SceneSnapshot) -> tuple[Light, ...]:
+    """The lights that shading uses, in snapshot order (one irradiance/visibility channel each)."""
+    return tuple(l for l in snapshot.lights if np.any(np.asarray(l.radiance) > 0.0))
+
+
+def area_lights(snapshot: SceneSnapshot) -> tuple[Light, ...]:
+    """Lights with extent, sampled by the light dimensions (soft shadows)."""
+    return tuple(l for l in shaded_lights(snapshot) if l.kind != "dome" and l.is_area)
+
+
+def albedo_at(snapshot: SceneSnapshot, hits: Hits) -> np.ndarray:
+    """(n, 3) float64 linear albedo of hit points (corner colours or texture); 0 for misses."""
+    out = np.zeros((hits.item.shape[0], 3))
+    for i in np.unique(hits.item[hits.item >= 0]):
+        sel = np.nonzero(hits.item == i)[0]
+        m = snapshot.meshes[i]
+        prim = hits.prim[sel]
+        u = hits.bary[sel, 0:1]
+        v = hits.bary[sel, 1:2]
+        w = (1.0 - u - v, u, v)
+        if m.texture is not None and m.corner_uvs is not None:
+            c = m.corner_uvs[prim].astype(np.float64)
+            uv = w[0] * c[:, 0] + w[1] * c[:, 1] + w[2] * c[:, 2]
+            out[sel] = sample_texture(m.texture, uv)
+        else:
+            c = m.corner_colors[prim].astype(np.float64)
+            out[sel] = w[0] * c[:, 0] + w[1] * c[:, 1] + w[2] * c[:, 2]
+    return out
+
+
+def sample_texture(texture: Texture, uv: np.ndarray) -> np.ndarray:
+    """Bilinear lookup of (n, 2) uv (v up, origin bottom-left) → (n, 3) float64, scale and bias applied."""
+    img = texture.image
+    h, w = img.shape[:2]
+    x = uv[:, 0] * w - 0.5
+    y = (1.0 - uv[:, 1]) * h - 0.5
+    x0 = np.floor(x)
+    y0 = np.floor(y)
+    fx = (x - x0)[:, None]
+    fy = (y - y0)[:, None]
+    out = np.zeros((uv.shape[0], 3))
+    for dy, wy in ((0, 1.0 - fy), (1, fy)):
+        for dx, wx in ((0, 1.0 - fx), (1, fx)):
+            xi, okx = _wrap(x0 + dx, w, texture.wrap_s)
+            yi, oky = _wrap(y0 + dy, h, texture.wrap_t)
+            texel = img[yi, xi].astype(np.float64) * (okx & oky)[:, None]
+            out += wx * wy * texel
+    return out * texture.scale + texture.bias
+
+
+def _wrap(i: np.ndarray, n: int, mode: str) -> tuple[np.ndarray, np.ndarray]:
+    i = i.astype(np.int64)
+    ok = np.ones(i.shape, bool)
+    if mode == "clamp":
+        return np.clip(i, 0, n - 1), ok
+    if mode == "black":
+        ok = (i >= 0) & (i < n)
+        return np.clip(i, 0, n - 1), ok
+    if mode == "mirror":
+        period = np.mod(i, 2 * n)
+        return np.where(period < n, period, 2 * n - 1 - period), ok
+    return np.mod(i, n), ok
+
+
+def shade(
+    scene: RayScene,
+    position: np.ndarray,
+    normal: np.ndarray,
+    view_dir: np.ndarray,
+    albedo: np.ndarray,
+    light_uv: np.ndarray | None,
+    dome_xi: np.ndarray | None,
+    lights: tuple[Light, ...],
+) -> Shading:
+    """Shade n surface points with ray-traced visibility.
+
+    position, normal (outward), view_dir (camera → point): (n, 3) float64 world space.
+    light_uv: (n, 2) light samples in [-1, 1]^2 for area lights, None for their centres.
+    dome_xi: (n, k, 2) uniform [0, 1) numbers for k cosine-weighted dome rays per point, None
+    for no dome visibility rays (visibility 1).
+    """
+    n = position.shape[0]
+    facing = normal * np.where(np.einsum("ij,ij->i", normal, view_dir) > 0.0, -1.0, 1.0)[:, None]
+    origin = position + facing * scene.ray_offset(np.linalg.norm(position, axis=-1))[:, None]
+    centre = 0.5 * np.add(*scene.snapshot.bounds())
+    irr = np.zeros((n, len(lights), 3))
+    vis = np.ones((n, len(lights)))
+    uv = np.zeros((n, 2)) if light_uv is None else light_uv
+    for li, light in enumerate(lights):
+        if light.kind == "dome":
+            irr[:, li] = lightlib.dome_irradiance(light)
+            if dome_xi is not None:
+                vis[:, li] = _dome_visibility(scene, origin, facing, dome_xi)
+            continue
+        sample = lightlib.sample_light(light, uv[:, 0], uv[:, 1], centre)
+        e, to_light, dist = lightlib.irradiance(sample, position, facing)
+        irr[:, li] = e
+        lit = np.nonzero(np.any(e > 0.0, axis=-1))[0]
+        vis[:, li] = 0.0
+        if lit.size:
+            tmax = dist[lit] * (1.0 - 1e-6) - scene.ray_offset(dist[lit])
+            blocked = scene.occluded(origin[lit], np.ascontiguousarray(to_light[lit]), tmax)
+            vis[lit, li] = (~blocked).astype(np.float64)
+    return Shading(albedo, irr, vis)
+
+
+def _dome_visibility(scene: RayScene, origin, facing, xi) -> np.ndarray:
+    """(n,) fraction of k cosine-weighted rays per point that escape the scene."""
+    n, k = xi.shape[:2]
+    free = np.zeros(n)
+    for j in range(k):
+        d = lightlib.cosine_directions(facing, xi[:, j])
+        free += ~scene.occluded(origin, d, np.full(n, np.inf))
+    return free / k

@@ -1,0 +1,38 @@
+"""Hand-made snapshots (no USD) for unit tests of the planner and the reference."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from usd_plugin.snapshot import CameraState, Light, MeshItem, SceneSnapshot
+
+
+def mesh_item(vertices, faces, object_id: int, color=(0.5, 0.5, 0.5), path=None) -> MeshItem:
+    """A MeshItem from (N, 3) vertices and (M, 3) faces with one constant colour."""
+    faces = np.asarray(faces, np.int32)
+    m = faces.shape[0]
+    return MeshItem(
+        prim_path=path or f"/World/obj{object_id}",
+        object_id=object_id,
+        points=np.asarray(vertices, np.float64),
+        triangles=faces,
+        face_index=np.arange(m, dtype=np.int32),
+        corner_colors=np.broadcast_to(np.asarray(color, np.float32), (m, 3, 3)).copy(),
+    )
+
+
+def look_down_z(distance: float, focal=5.0, aperture=3.6, f_stop=0.0, focus=0.0) -> CameraState:
+    """A camera at (0, 0, distance) looking down -Z (scene units)."""
+    m = np.eye(4)
+    m[2, 3] = distance
+    return CameraState("/World/Camera", m, focal, aperture, aperture, f_stop=f_stop, focus_distance=focus)
+
+
+def point_light(position, radiance=100.0) -> Light:
+    m = np.eye(4)
+    m[:3, 3] = position
+    return Light("/World/Light", "sphere", np.full(3, radiance), m, radius=0.0, treat_as_point=True)
+
+
+def snapshot(items, camera, lights=(), time=1.0) -> SceneSnapshot:
+    return SceneSnapshot(time, camera, tuple(items), tuple(lights))

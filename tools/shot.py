@@ -1,0 +1,67 @@
+"""A shot: one USD stage, one camera, one frame, and the user's camera overrides.
+
+:class:`Shot` answers the questions the planner and the reference renderer ask of a scene
+(``camera_at``, ``snapshot``, ``has_motion``) with ``--fstop`` / ``--focus-distance`` applied,
+so every command means the same thing by them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+from usd_plugin.errors import MinwarpError
+from usd_plugin.scene import Scene
+from usd_plugin.snapshot import CameraState, SceneSnapshot
+
+
+@dataclass
+class Shot:
+    scene: Scene
+    camera: str | None
+    frame: float
+    fstop: float | None = None
+    focus_distance: float | None = None
+
+    @classmethod
+    def open(cls, path, camera=None, frame=None, fstop=None, focus_distance=None) -> "Shot":
+        """Open the stage, resolve the camera (errors list the cameras) and the frame."""
+        if fstop is not None and not fstop >= 0.0:
+            raise MinwarpError(f"--fstop {fstop}: must be >= 0 (0 = pinhole)")
+        if focus_distance is not None and not focus_distance > 0.0:
+            raise MinwarpError(f"--focus-distance {focus_distance}: must be > 0 scene units")
+        scene = Scene.open(path)
+        cam = scene.resolve_camera(camera)
+        return cls(scene, cam, default_frame(scene) if frame is None else float(frame), fstop, focus_distance)
+
+    def camera_at(self, time: float, camera: str | None = None) -> CameraState:
+        return self._override(self.scene.camera_at(time, self.camera))
+
+    def snapshot(self, time: float, camera: str | None = None, base_time: float | None = None) -> SceneSnapshot:
+        snap = self.scene.snapshot(time, self.camera, base_time=self.frame if base_time is None else base_time)
+        return dataclasses.replace(snap, camera=self._override(snap.camera))
+
+    def has_motion(self, t0: float, t1: float, camera: str | None = None) -> bool:
+        return self.scene.has_motion(t0, t1, self.camera)
+
+    def _override(self, cam: CameraState) -> CameraState:
+        changes = {}
+        if self.fstop is not None:
+            changes["f_stop"] = float(self.fstop)
+        if self.focus_distance is not None:
+            changes["focus_distance"] = float(self.focus_distance)
+        cam = dataclasses.replace(cam, **changes) if changes else cam
+        if cam.f_stop > 0.0 and cam.focus_distance <= 0.0:
+            raise MinwarpError(
+                f"{cam.prim_path}: fStop {cam.f_stop} needs a focusDistance > 0 (got {cam.focus_distance}); "
+                "set --focus-distance"
+            )
+        return cam
+
+
+def default_frame(scene: Scene) -> float:
+    """The frame a shot renders by default: the root layer's ``minwarp:frame``, else the start time code."""
+    data = scene.stage.GetRootLayer().customLayerData or {}
+    if "minwarp:frame" in data:
+        return float(data["minwarp:frame"])
+    return float(scene.start_time_code)
