@@ -36,3 +36,19 @@ def point_light(position, radiance=100.0) -> Light:
 
 def snapshot(items, camera, lights=(), time=1.0) -> SceneSnapshot:
     return SceneSnapshot(time, camera, tuple(items), tuple(lights))
+
+
+class StaticScene:
+    """A Scene stand-in over one fixed snapshot (what planner and reference ask of a scene)."""
+
+    def __init__(self, snap: SceneSnapshot):
+        self.snap = snap
+
+    def camera_at(self, time, camera=None):
+        return self.snap.camera
+
+    def snapshot(self, time, camera=None, base_time=None):
+        return self.snap
+
+    def has_motion(self, t0, t1, camera=None):
+        return False
