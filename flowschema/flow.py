@@ -47,7 +47,7 @@ class FlowModel:
     def basis(self, s: np.ndarray) -> np.ndarray:
         """(n, K + P) float64 basis values (RBF, then polynomial terms) at samples (n, n_d)."""
         s = np.atleast_2d(np.asarray(s, np.float64))
-        return _basis(s, self.pilots, self.kernel_scale, self.poly_degree)
+        return rbf_basis(s, self.pilots, self.kernel_scale, self.poly_degree)
 
     def evaluate(self, s: np.ndarray, dtype=np.float64) -> np.ndarray:
         """Flow at one sample s (n_d,): (L, H, W, 3) in ``dtype`` (float32 mimics the GPU)."""
@@ -56,7 +56,8 @@ class FlowModel:
         return self.root.astype(dtype) + np.einsum("lhwkc,k->lhwc", w, b)
 
 
-def _basis(s: np.ndarray, pilots: np.ndarray, a: float, degree: int) -> np.ndarray:
+def rbf_basis(s: np.ndarray, pilots: np.ndarray, a: float, degree: int) -> np.ndarray:
+    """(n, K + P) float64: IMQ kernel to each pilot, then (degree 1) the terms 1, s_1..s_nd."""
     r2 = np.sum((s[:, None, :] - pilots[None, :, :]) ** 2, axis=-1)
     phi = 1.0 / np.sqrt(r2 + a * a)
     if degree == 0:

@@ -43,8 +43,31 @@ class Shading:
 
 
 def shaded_lights(snapshot: SceneSnapshot) -> tuple[Light, ...]:
-    """The lights that shading uses, in snapshot order (one irradiance/visibility channel each)."""
-    return tuple(l for l in snapshot.lights if np.any(np.asarray(l.radiance) > 0.0))
+    """The lights that shading uses, in snapshot order (one irradiance/visibility channel each).
+
+    A stage without any light gets :func:`default_lights` (as usdview lights such a stage), so
+    ``lit`` never means black.
+    """
+    lights = tuple(l for l in snapshot.lights if np.any(np.asarray(l.radiance) > 0.0))
+    return lights or default_lights(snapshot)
+
+
+def default_lights(snapshot: SceneSnapshot) -> tuple[Light, ...]:
+    """A key light from above and in front (fixed in world space: it does not follow a moving
+    camera) with irradiance 2, plus a dome of radiance 0.1 (both white, linear)."""
+    up = np.array([0.0, 0.0, 1.0]) if snapshot.up_axis.upper() == "Z" else np.array([0.0, 1.0, 0.0])
+    front = np.array([0.0, -1.0, 0.0]) if snapshot.up_axis.upper() == "Z" else np.array([0.0, 0.0, 1.0])
+    side = np.cross(up, front)
+    towards = 2.0 * up + 1.0 * front + 0.5 * side
+    z = towards / np.linalg.norm(towards)  # a distant light shines along its -Z
+    x = np.cross(up, z)
+    x /= np.linalg.norm(x)
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2] = x, np.cross(z, x), z
+    return (
+        Light("<default key light>", "distant", np.full(3, 2.0), m),
+        Light("<default dome light>", "dome", np.full(3, 0.1), np.eye(4)),
+    )
 
 
 def area_lights(snapshot: SceneSnapshot) -> tuple[Light, ...]:
@@ -142,7 +165,9 @@ def shade(
         lit = np.nonzero(np.any(e > 0.0, axis=-1))[0]
         vis[:, li] = 0.0
         if lit.size:
-            tmax = dist[lit] * (1.0 - 1e-6) - scene.ray_offset(dist[lit])
+            d = dist[lit]
+            finite = np.isfinite(d)
+            tmax = np.where(finite, d * (1.0 - 1e-6) - scene.ray_offset(np.where(finite, d, 0.0)), np.inf)
             blocked = scene.occluded(origin[lit], np.ascontiguousarray(to_light[lit]), tmax)
             vis[lit, li] = (~blocked).astype(np.float64)
     return Shading(albedo, irr, vis)
