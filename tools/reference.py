@@ -196,7 +196,7 @@ class _Progress:
     def step(self, done: int) -> None:
         if self.bar is not None:
             self.bar.update(done - self.bar.n)
-        elif self.total > 1:
+        elif self.total > 1 and (done == self.total or done % max(1, self.total // 10) == 0):
             print(f"{self.label}: time step {done}/{self.total}", file=sys.stderr, flush=True)
 
     def close(self) -> None:

@@ -56,3 +56,48 @@ def test_depth_of_field_blurs_off_focus_and_keeps_the_focal_plane_sharp():
     w_blur = _edge_width(blurred[row, :, 0])
     assert w_sharp <= 6  # two edges, pixel-filter antialiasing only
     assert w_blur >= 10
+
+
+def _moving_box_stage(path, shift=4.0):
+    """A box translating +shift along x between frames 0 and 1 in front of a wall (albedo)."""
+    from pxr import Gf, Usd, UsdGeom
+
+    stage = Usd.Stage.CreateNew(str(path))
+    cam = UsdGeom.Camera.Define(stage, "/Cam")
+    cam.AddTranslateOp().Set(Gf.Vec3d(0, 0, 20))
+    cam.CreateFocalLengthAttr(50.0)
+    cam.CreateHorizontalApertureAttr(36.0)
+    cam.CreateShutterOpenAttr(-0.5)
+    cam.CreateShutterCloseAttr(0.5)
+    box = UsdGeom.Cube.Define(stage, "/Box")
+    op = box.AddTranslateOp()
+    op.Set(Gf.Vec3d(-shift / 2, 0, 0), 0.0)
+    op.Set(Gf.Vec3d(shift / 2, 0, 0), 1.0)
+    box.CreateSizeAttr(6.0)
+    box.CreateDisplayColorAttr([Gf.Vec3f(0.9, 0.9, 0.9)])
+    wall = UsdGeom.Mesh.Define(stage, "/Wall")
+    wall.CreatePointsAttr([(-50, -50, -10), (50, -50, -10), (50, 50, -10), (-50, 50, -10)])
+    wall.CreateFaceVertexCountsAttr([4])
+    wall.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+    wall.CreateDisplayColorAttr([Gf.Vec3f(0.1, 0.1, 0.1)])
+    stage.GetRootLayer().Save()
+    return path
+
+
+def test_motion_blur_spreads_an_edge_over_the_motion_length(tmp_path):
+    from planner.effects import resolve_effects
+    from tools.shot import Shot
+
+    shot = Shot.open(_moving_box_stage(tmp_path / "mb.usda"), frame=0.5)
+    effects = resolve_effects(shot, shot.camera, shot.frame, "auto", "albedo")
+    assert effects.mb and not effects.dof
+    img = render_reference(shot, shot.camera, shot.frame, 96, 32, 64, effects, "albedo").rgba[..., 0]
+    # shutter [0, 1]: the box's front face (depth 17) moves 4 units → 4 * (5 / 17) / 3.6 * 96 ≈ 31 px;
+    # the thresholds below cut 5 % off each end of the linear ramp
+    expected = 0.9 * 4.0 * (5.0 / 17.0) / 3.6 * 96
+    row = img[16]
+    ramp = int(((row > 0.1 + 0.04) & (row < 0.9 - 0.04)).sum()) / 2.0  # two edges
+    assert abs(ramp - expected) <= 3.0, (ramp, expected)
+    # inside the ramp the coverage of the box grows linearly: mid-ramp is half grey
+    static = render_reference(shot, shot.camera, shot.frame, 96, 32, 8, resolve_effects(shot, None, 0.5, "none", "albedo"), "albedo").rgba[..., 0]
+    assert int(((static[16] > 0.14) & (static[16] < 0.86)).sum()) <= 2
