@@ -89,7 +89,7 @@ class Scene:
                 f"stage {self.path} has {len(self.cameras)} cameras "
                 f"({', '.join(self.cameras)}): pick one with --camera"
             )
-        prim = self.stage.GetPrimAtPath(camera) if Sdf.Path.IsValidPathString(camera) else None
+        prim = self.stage.GetPrimAtPath(_absolute(camera)) if _absolute(camera) else None
         if not prim:
             raise SceneError(f"camera {camera} does not exist on stage {self.path}")
         if not prim.IsA(UsdGeom.Camera):
@@ -189,3 +189,13 @@ class Scene:
             for m in it.evaluate(time, float(round(time)), xf):
                 out[m.object_id] = m.points
         return out
+
+
+def _absolute(path: str) -> Sdf.Path | None:
+    """``path`` as an absolute prim path ('World/Cam' -> '/World/Cam'), or None if ill-formed."""
+    ok = Sdf.Path.IsValidPathString(path)
+    if not (ok[0] if isinstance(ok, tuple) else ok):
+        return None
+    p = Sdf.Path(path)
+    p = p if p.IsAbsolutePath() else p.MakeAbsolutePath(Sdf.Path.absoluteRootPath)
+    return p if p.IsPrimPath() else None

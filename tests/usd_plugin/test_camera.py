@@ -82,8 +82,10 @@ def test_a_non_camera_or_missing_path_raises_naming_the_prim_and_type():
         scene.resolve_camera("/World/Quad")
     with pytest.raises(SceneError, match=r"camera /World/Nope does not exist"):
         scene.camera_at(1.0, "/World/Nope")
-    with pytest.raises(SceneError, match=r"camera not a path does not exist"):
-        scene.camera_at(1.0, "not a path")
+    for bad in ("not a path", "/World/Cam/", "", "/World/Cam.focalLength"):
+        with pytest.raises(SceneError, match=r"does not exist"):
+            scene.camera_at(1.0, bad)
+    assert scene.resolve_camera("World/Cam") == "/World/Cam"
 
 
 @pytest.mark.parametrize("attr, value, pattern", [

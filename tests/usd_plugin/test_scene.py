@@ -177,3 +177,18 @@ def test_snapshot_metadata_comes_from_the_stage():
     assert (snap.time, snap.up_axis, snap.meters_per_unit) == (4.5, "Z", 0.01)
     assert scene.cameras == ["/World/Cam"]
     assert isinstance(scene.stage, Usd.Stage)
+
+
+def test_point_instancer_positions_samples_move_instances_and_count_as_motion():
+    stage = new_stage()
+    add_camera(stage)
+    inst = _instancer(stage, [(0, 0, 0), (5, 0, 0)])
+    inst.GetPositionsAttr().Set(Vt.Vec3fArray([Gf.Vec3f(0, 0, 0), Gf.Vec3f(5, 0, 0)]), 1.0)
+    inst.GetPositionsAttr().Set(Vt.Vec3fArray([Gf.Vec3f(0, 2, 0), Gf.Vec3f(5, 0, 0)]), 2.0)
+    scene = scene_of(stage)
+    assert scene.has_motion(1.0, 2.0) is True
+    assert scene.has_motion(2.0, 3.0) is False  # held after the last sample
+    a, b = scene.snapshot(1.0), scene.snapshot(1.5)
+    assert [m.object_id for m in a.meshes] == [m.object_id for m in b.meshes]
+    assert np.allclose(b.meshes[0].points.mean(axis=0), (0, 1, 0), atol=1e-6)
+    assert np.allclose(b.meshes[1].points, a.meshes[1].points)
