@@ -8,6 +8,8 @@ writes them all; ``python -m examples.measure`` prints their blur sizes.
 ``SHOTS`` is built on first use, so that ``python -m examples.<shot>`` does not import the
 module it is about to run.
 """
+import usd_plugin  # noqa: F401  (registers the minwarp USD schema before any stage is authored)
+
 
 import importlib
 

@@ -116,16 +116,16 @@ def test_opening_a_stage_before_import_flowschema_fails_clearly():
     r = run_python(
         "from pxr import Usd\n"
         "Usd.Stage.CreateInMemory().DefinePrim('/P', 'MinwarpPlan_1')\n"
-        "from usd_plugin.errors import MinwarpError\n"
         "for attempt in range(2):\n"
         "    try:\n"
         "        import flowschema\n"
-        "    except MinwarpError as err:\n"
-        "        print('MinwarpError:', err)\n"
+        "    except Exception as err:\n"
+        "        print(type(err).__name__ + ':', err)\n"
     )
     assert r.returncode == 0, r.stderr
     lines = r.stdout.strip().splitlines()
     assert len(lines) == 2 and lines[0] == lines[1], lines  # no half-registered state on retry
+    assert lines[0].startswith("MinwarpError: ")
     assert "schema registry was already in use" in lines[0] and "import flowschema" in lines[0]
     assert f"PXR_PLUGINPATH_NAME={RESOURCES}" in lines[0]
 
