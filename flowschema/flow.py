@@ -1,59 +1,81 @@
-"""The distribution-flow model (paper §4.3): RBF weights per LDI pixel over pilot samples.
+"""The distribution-flow model (paper §4.3): per-pixel data over pilot samples, RBF-interpolated.
 
-The flow ``f(0, s)(x)`` of LDI pixel x (layer, row, column) at sample s is (screen x, screen y
-in pixels, camera depth in scene units). It is represented relative to the root, so that
-``s = 0`` is exact:
+The flow ``f(0, s)(x)`` of a flow-layer pixel x at sample s is (screen x, screen y in pixels,
+camera depth in scene units). The paper's model is Eq. 1, ``f(0, s) = sum_i w_i phi(|s - s_i|)``
+with the inverse multiquadric ``phi(r) = (r^2 + a^2)^(-1/2)``, ``a = 2 n_d``. It is stored here in
+its *cardinal* form (see :mod:`planner.rbf` for why):
 
-    f(0, s)(x) = root(x) + sum_i w_i(x) phi(|s - s_i|) + sum_j c_j(x) q_j(s)
+    f(0, s)(x) = root(x) + sum_i c_i(s) (f(0, s_i)(x) - root(x)),   c(s) = M^-1 beta(s)
 
-with the inverse multiquadric ``phi(r) = (r^2 + a^2)^(-1/2)``, ``a = 2 n_d`` by default, the
-``K`` pilot samples ``s_i`` (``pilots[0]`` is ``s = 0`` exactly) and ``P`` polynomial terms
-``q_j`` (``poly_degree`` 0: none; 1: 1, s_1, ..., s_nd), fitted to ``f(0, s_i) - root`` at
-every pilot (so the residual at ``s = 0`` is zero). Fitting is float64; ``weights`` are
-stored float32. ``condition_number`` is the 2-norm condition number of the fitted system.
+``weights[..., i, :]`` holds the pilot offsets ``f(0, s_i) - root`` (pixels, pixels, scene
+units); ``c(s)`` (K numbers per sample, float64, :meth:`FlowModel.coefficients`) comes from the
+K pilots ``s_i`` (``pilots[0]`` is ``s = 0``), the kernel scale ``a`` and the optional affine
+polynomial term (``poly_degree`` 1: 1, s_1..s_nd). It is the same interpolant as Eq. 1 with
+``W = M^-1 F``, exact at s = 0 and at every pilot.
+
+Flow layers: one per LDI layer (``surface:<k>``: geometric flow of layer k), then one per
+(layer, area light) whose visibility needs shadow flow (``shadow:<k>:<light>``, paper §4.2.2).
+Precision: ``root`` and ``weights`` are float32 (the GPU's), coefficients float64.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg
 
 from flowschema.domain import SampleDomain
+from usd_plugin.errors import MinwarpError
 
 FLOW_FORMAT_VERSION = 1
+#: relative threshold of the rank-revealing QR (below it a direction is dropped)
+RCOND = 1e-13
 
 
 @dataclass
 class FlowModel:
     domain: SampleDomain
     pilots: np.ndarray  # (K, n_d) float64, pilots[0] == 0
-    root: np.ndarray  # (L, H, W, 3) float32: flow at s = 0 (pixel centre x, y; depth)
-    weights: np.ndarray  # (L, H, W, K + P, 3) float32: RBF weights then polynomial coefficients
-    valid: np.ndarray  # (L, H, W) bool: LDI pixels that carry flow (non-empty)
+    root: np.ndarray  # (F, H, W, 3) float32: flow at s = 0 (pixel centre x, y; depth)
+    weights: np.ndarray  # (F, H, W, K, 3) float32: pilot offsets f(0, s_i) - root
+    valid: np.ndarray  # (F, H, W) bool: pixels that carry flow (non-empty)
     kernel_scale: float  # a, in sample-domain units
-    poly_degree: int = 0
+    poly_degree: int = 1
     condition_number: float = float("nan")
     kernel: str = "inverse_multiquadric"
+    layer_sources: tuple[str, ...] = field(default=())  # per flow layer: 'surface:k' | 'shadow:k:light'
+
+    def __post_init__(self):
+        if not self.layer_sources:
+            self.layer_sources = tuple(f"surface:{k}" for k in range(self.root.shape[0]))
 
     @property
     def n_pilots(self) -> int:
         return int(self.pilots.shape[0])
 
     @property
+    def n_layers(self) -> int:
+        return int(self.root.shape[0])
+
+    @property
     def n_poly(self) -> int:
+        """Polynomial terms of the interpolant (not stored per pixel)."""
         return 0 if self.poly_degree == 0 else 1 + self.domain.n_d
 
-    def basis(self, s: np.ndarray) -> np.ndarray:
-        """(n, K + P) float64 basis values (RBF, then polynomial terms) at samples (n, n_d)."""
-        s = np.atleast_2d(np.asarray(s, np.float64))
-        return rbf_basis(s, self.pilots, self.kernel_scale, self.poly_degree)
+    def basis(self) -> "CardinalBasis":
+        """The factorised system of this model's pilots (cache it when evaluating many samples)."""
+        return CardinalBasis.factor(self.pilots, self.kernel_scale, self.poly_degree)
 
-    def evaluate(self, s: np.ndarray, dtype=np.float64) -> np.ndarray:
-        """Flow at one sample s (n_d,): (L, H, W, 3) in ``dtype`` (float32 mimics the GPU)."""
-        b = self.basis(np.asarray(s, np.float64)[None, :])[0].astype(dtype)
+    def coefficients(self, s: np.ndarray) -> np.ndarray:
+        """(n, K) float64 cardinal coefficients at samples (n, n_d)."""
+        return self.basis().coefficients(s)
+
+    def evaluate(self, s: np.ndarray, dtype=np.float64, coefficients: np.ndarray | None = None) -> np.ndarray:
+        """Flow at one sample s (n_d,): (F, H, W, 3) in ``dtype`` (float32 mimics the GPU)."""
+        c = self.coefficients(np.asarray(s)[None, :])[0] if coefficients is None else coefficients
         w = self.weights.astype(dtype, copy=False)
-        return self.root.astype(dtype) + np.einsum("lhwkc,k->lhwc", w, b)
+        return self.root.astype(dtype) + np.einsum("fhwkc,k->fhwc", w, c.astype(dtype))
 
 
 def rbf_basis(s: np.ndarray, pilots: np.ndarray, a: float, degree: int) -> np.ndarray:
@@ -63,3 +85,54 @@ def rbf_basis(s: np.ndarray, pilots: np.ndarray, a: float, degree: int) -> np.nd
     if degree == 0:
         return phi
     return np.concatenate([phi, np.ones((s.shape[0], 1)), s], axis=1)
+
+
+def system_matrix(pilots: np.ndarray, a: float, poly_degree: int) -> np.ndarray:
+    """(K + P, K + P) float64 augmented RBF system ``[[Phi, Q], [Q^T, 0]]`` (P = 0 or 1 + n_d)."""
+    if poly_degree not in (0, 1):
+        raise ValueError("poly_degree must be 0 or 1")
+    k = pilots.shape[0]
+    rows = rbf_basis(pilots, pilots, a, poly_degree)  # (K, K + P): [Phi, Q]
+    if poly_degree == 0:
+        return rows
+    q = rows[:, k:]
+    p = q.shape[1]
+    return np.block([[rows], [q.T, np.zeros((p, p))]])
+
+
+@dataclass(frozen=True)
+class CardinalBasis:
+    """Factorised system of one pilot set: maps samples to cardinal coefficients, float64."""
+
+    pilots: np.ndarray  # (K, n_d)
+    kernel_scale: float
+    poly_degree: int
+    q: np.ndarray
+    r: np.ndarray
+    perm: np.ndarray
+    rank: int
+    condition_number: float
+
+    @classmethod
+    def factor(cls, pilots: np.ndarray, a: float, poly_degree: int = 1, rcond: float = RCOND) -> "CardinalBasis":
+        pilots = np.asarray(pilots, np.float64)
+        if pilots.ndim != 2 or pilots.shape[0] < 1:
+            raise ValueError("pilots must be (K, n_d) with K >= 1")
+        if not np.all(np.isfinite(pilots)):
+            raise MinwarpError("RBF model: pilot samples contain NaN or inf")
+        m = system_matrix(pilots, a, poly_degree)
+        q, r, perm = scipy.linalg.qr(m, pivoting=True)
+        diag = np.abs(np.diag(r))
+        rank = int(np.sum(diag > rcond * diag[0]))
+        return cls(pilots, float(a), poly_degree, q, r, perm, rank, float(np.linalg.cond(m)))
+
+    def coefficients(self, s: np.ndarray) -> np.ndarray:
+        """(n, K) float64 cardinal coefficients ``c(s)`` at samples (n, n_d): c_i(s_j) = delta_ij."""
+        beta = rbf_basis(np.atleast_2d(np.asarray(s, np.float64)), self.pilots, self.kernel_scale, self.poly_degree)
+        # M is symmetric: c = M^-1 beta; with M P = Q R, M^-1 = P R^-1 Q^T (truncated to the rank)
+        k = self.rank
+        y = self.q.T[:k] @ beta.T
+        z = scipy.linalg.solve_triangular(self.r[:k, :k], y)
+        x = np.zeros((self.q.shape[0], beta.shape[0]))
+        x[self.perm[:k]] = z
+        return x[: self.pilots.shape[0]].T

@@ -28,11 +28,15 @@ def radical_inverse(index: np.ndarray, base: int) -> np.ndarray:
     return result
 
 
-def halton_leaped(count: int, n_d: int, leap: int = HALTON_LEAP, start: int = 1) -> np.ndarray:
-    """(count, n_d) float64 leaped Halton points in [0, 1): point i is Halton(start + i * leap)."""
+def halton_leaped(count: int, n_d: int, leap: int = HALTON_LEAP) -> np.ndarray:
+    """(count, n_d) float64 leaped Halton points in [0, 1): point i is Halton((i + 1) * leap).
+
+    Index 1 (Halton 0.5 in base 2, i.e. s = 0 once mapped) is never used, so no pilot repeats
+    the root.
+    """
     if n_d > len(_PRIMES):
         raise ValueError(f"at most {len(_PRIMES)} dimensions, got {n_d}")
-    idx = start + leap * np.arange(count, dtype=np.int64)
+    idx = leap * np.arange(1, count + 1, dtype=np.int64)
     return np.stack([radical_inverse(idx, _PRIMES[d]) for d in range(n_d)], axis=-1)
 
 
