@@ -31,6 +31,8 @@ from usd_plugin.errors import MinwarpError
 FLOW_FORMAT_VERSION = 1
 #: relative threshold of the rank-revealing QR (below it a direction is dropped)
 RCOND = 1e-13
+#: pilots closer than this (sample-domain units) are merged: the later one gets coefficient 0
+MERGE_DISTANCE = 1e-3
 
 
 @dataclass
@@ -45,6 +47,7 @@ class FlowModel:
     condition_number: float = float("nan")
     kernel: str = "inverse_multiquadric"
     layer_sources: tuple[str, ...] = field(default=())  # per flow layer: 'surface:k' | 'shadow:k:light'
+    time_kinks: tuple[float, ...] = ()  # time-dimension values (in [-1, 1]) of authored samples
 
     def __post_init__(self):
         if not self.layer_sources:
@@ -60,12 +63,20 @@ class FlowModel:
 
     @property
     def n_poly(self) -> int:
-        """Polynomial terms of the interpolant (not stored per pixel)."""
-        return 0 if self.poly_degree == 0 else 1 + self.domain.n_d
+        """Polynomial and hinge terms of the interpolant (not stored per pixel)."""
+        return 0 if self.poly_degree == 0 else 1 + self.domain.n_d + len(self.time_kinks)
+
+    @property
+    def hinges(self) -> tuple[tuple[int, float], ...]:
+        """(dimension index, value) of every hinge term ``|s_d - value|``."""
+        if not self.time_kinks:
+            return ()
+        t = self.domain.index("time")
+        return tuple((t, float(k)) for k in self.time_kinks)
 
     def basis(self) -> "CardinalBasis":
         """The factorised system of this model's pilots (cache it when evaluating many samples)."""
-        return CardinalBasis.factor(self.pilots, self.kernel_scale, self.poly_degree)
+        return CardinalBasis.factor(self.pilots, self.kernel_scale, self.poly_degree, hinges=self.hinges)
 
     def coefficients(self, s: np.ndarray) -> np.ndarray:
         """(n, K) float64 cardinal coefficients at samples (n, n_d)."""
@@ -78,21 +89,25 @@ class FlowModel:
         return self.root.astype(dtype) + np.einsum("fhwkc,k->fhwc", w, c.astype(dtype))
 
 
-def rbf_basis(s: np.ndarray, pilots: np.ndarray, a: float, degree: int) -> np.ndarray:
-    """(n, K + P) float64: IMQ kernel to each pilot, then (degree 1) the terms 1, s_1..s_nd."""
+def rbf_basis(s: np.ndarray, pilots: np.ndarray, a: float, degree: int, hinges=()) -> np.ndarray:
+    """(n, K + P) float64: IMQ kernel to each pilot, then (degree 1) the terms 1, s_1..s_nd and
+    one hinge ``|s_d - v|`` per ``(d, v)`` in ``hinges`` (a kink of piecewise-linear motion)."""
     r2 = np.sum((s[:, None, :] - pilots[None, :, :]) ** 2, axis=-1)
     phi = 1.0 / np.sqrt(r2 + a * a)
     if degree == 0:
         return phi
-    return np.concatenate([phi, np.ones((s.shape[0], 1)), s], axis=1)
+    cols = [phi, np.ones((s.shape[0], 1)), s] + [np.abs(s[:, d : d + 1] - v) for d, v in hinges]
+    return np.concatenate(cols, axis=1)
 
 
-def system_matrix(pilots: np.ndarray, a: float, poly_degree: int) -> np.ndarray:
-    """(K + P, K + P) float64 augmented RBF system ``[[Phi, Q], [Q^T, 0]]`` (P = 0 or 1 + n_d)."""
+def system_matrix(pilots: np.ndarray, a: float, poly_degree: int, hinges=()) -> np.ndarray:
+    """(K + P, K + P) float64 augmented RBF system ``[[Phi, Q], [Q^T, 0]]`` (P = 0 or 1 + n_d + hinges)."""
     if poly_degree not in (0, 1):
         raise ValueError("poly_degree must be 0 or 1")
+    if hinges and poly_degree == 0:
+        raise ValueError("hinge terms need poly_degree 1")
     k = pilots.shape[0]
-    rows = rbf_basis(pilots, pilots, a, poly_degree)  # (K, K + P): [Phi, Q]
+    rows = rbf_basis(pilots, pilots, a, poly_degree, hinges)  # (K, K + P): [Phi, Q]
     if poly_degree == 0:
         return rows
     q = rows[:, k:]
@@ -102,7 +117,11 @@ def system_matrix(pilots: np.ndarray, a: float, poly_degree: int) -> np.ndarray:
 
 @dataclass(frozen=True)
 class CardinalBasis:
-    """Factorised system of one pilot set: maps samples to cardinal coefficients, float64."""
+    """Factorised system of one pilot set: maps samples to cardinal coefficients, float64.
+
+    Near-duplicate pilots (closer than :data:`MERGE_DISTANCE`) would give two huge coefficients
+    of opposite sign that cancel only in float64; the later one is merged away (coefficient 0).
+    """
 
     pilots: np.ndarray  # (K, n_d)
     kernel_scale: float
@@ -112,27 +131,45 @@ class CardinalBasis:
     perm: np.ndarray
     rank: int
     condition_number: float
+    hinges: tuple[tuple[int, float], ...] = ()
+    keep: np.ndarray | None = None  # (K,) bool: pilots used (near-duplicates merged away)
 
     @classmethod
-    def factor(cls, pilots: np.ndarray, a: float, poly_degree: int = 1, rcond: float = RCOND) -> "CardinalBasis":
+    def factor(cls, pilots: np.ndarray, a: float, poly_degree: int = 1, rcond: float = RCOND, hinges=()) -> "CardinalBasis":
         pilots = np.asarray(pilots, np.float64)
         if pilots.ndim != 2 or pilots.shape[0] < 1:
             raise ValueError("pilots must be (K, n_d) with K >= 1")
         if not np.all(np.isfinite(pilots)):
             raise MinwarpError("RBF model: pilot samples contain NaN or inf")
-        m = system_matrix(pilots, a, poly_degree)
+        hinges = tuple((int(d), float(v)) for d, v in hinges)
+        keep = _distinct(pilots, MERGE_DISTANCE)
+        m = system_matrix(pilots[keep], a, poly_degree, hinges)
         q, r, perm = scipy.linalg.qr(m, pivoting=True)
         diag = np.abs(np.diag(r))
         rank = int(np.sum(diag > rcond * diag[0]))
-        return cls(pilots, float(a), poly_degree, q, r, perm, rank, float(np.linalg.cond(m)))
+        return cls(pilots, float(a), poly_degree, q, r, perm, rank, float(np.linalg.cond(m)), hinges, keep)
 
     def coefficients(self, s: np.ndarray) -> np.ndarray:
         """(n, K) float64 cardinal coefficients ``c(s)`` at samples (n, n_d): c_i(s_j) = delta_ij."""
-        beta = rbf_basis(np.atleast_2d(np.asarray(s, np.float64)), self.pilots, self.kernel_scale, self.poly_degree)
+        s = np.atleast_2d(np.asarray(s, np.float64))
+        used = self.pilots[self.keep]
+        beta = rbf_basis(s, used, self.kernel_scale, self.poly_degree, self.hinges)
         # M is symmetric: c = M^-1 beta; with M P = Q R, M^-1 = P R^-1 Q^T (truncated to the rank)
         k = self.rank
         y = self.q.T[:k] @ beta.T
         z = scipy.linalg.solve_triangular(self.r[:k, :k], y)
         x = np.zeros((self.q.shape[0], beta.shape[0]))
         x[self.perm[:k]] = z
-        return x[: self.pilots.shape[0]].T
+        out = np.zeros((beta.shape[0], self.pilots.shape[0]))
+        out[:, self.keep] = x[: used.shape[0]].T
+        return out
+
+
+def _distinct(pilots: np.ndarray, tol: float) -> np.ndarray:
+    """(K,) bool: False for a pilot within ``tol`` of an earlier kept one (pilot 0 always kept)."""
+    keep = np.ones(pilots.shape[0], bool)
+    for i in range(1, pilots.shape[0]):
+        earlier = pilots[:i][keep[:i]]
+        if np.min(np.linalg.norm(earlier - pilots[i], axis=-1)) < tol:
+            keep[i] = False
+    return keep

@@ -8,9 +8,12 @@ Conventions (DESIGN.md "Conventions"):
 - screen space is pixels, x right, y down; the centre of pixel (i, j) is (i + 0.5, j + 0.5);
 - the horizontal aperture sets the horizontal field of view, the vertical one follows the
   image aspect ratio;
-- the lens sample ``(lens_u, lens_v)`` in [-1, 1]^2 maps to the unit disk by Shirley and Chiu's
-  concentric map, then to the aperture of radius ``CameraState.lens_radius``; the focal plane
-  is planar at ``z = -focus_distance``.
+- the lens sample ``(lens_u, lens_v)`` is a point of the unit disk itself (the lens domain is
+  the disk inside [-1, 1]^2), scaled to the aperture of radius ``CameraState.lens_radius``: the
+  flow is then linear in the lens sample (smooth for the RBF model, paper §4.3), where a
+  square-to-disk map would put kinks into it. Samplers that need a square (the reference's
+  stratification) go through :func:`concentric_disk` first. The focal plane is planar at
+  ``z = -focus_distance``.
 All maths here is float64.
 """
 
@@ -85,8 +88,10 @@ class ThinLensCamera:
         return (x_ndc + 1.0) * 0.5 * self.width, (1.0 - y_ndc) * 0.5 * self.height
 
     def lens_point(self, lens_u, lens_v) -> np.ndarray:
-        """Lens samples in [-1, 1]^2 → points on the aperture, camera space, (..., 3) float64."""
-        dx, dy = concentric_disk(lens_u, lens_v)
+        """Lens samples (points of the unit disk) → points on the aperture, camera space, (..., 3) float64."""
+        dx = np.asarray(lens_u, np.float64)
+        dy = np.asarray(lens_v, np.float64)
+        dx, dy = np.broadcast_arrays(dx, dy)
         r = self.lens_radius
         return np.stack([dx * r, dy * r, np.zeros_like(dx)], axis=-1)
 

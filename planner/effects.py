@@ -4,8 +4,9 @@
 aperture (fStop > 0 and a focus distance), motion blur when something moves inside the shutter
 interval, soft shadows when an area light shades the scene. An explicit list (``dof,mb``) is
 checked: an effect the scene cannot have is an error naming the camera / attribute.
-Each effect owns sample-domain dimensions: ``time`` (mb), ``lens_u, lens_v`` (dof),
-``light_u, light_v`` (shadows).
+Chromatic aberration (``aberration``) has no USD attribute, so ``auto`` never turns it on; ask
+for it by name. Each effect owns sample-domain dimensions: ``time`` (mb), ``lens_u, lens_v``
+(dof), ``light_u, light_v`` (shadows), ``wavelength`` (aberration).
 """
 
 from __future__ import annotations
@@ -15,8 +16,13 @@ from dataclasses import dataclass
 from planner.shading import area_lights
 from usd_plugin.errors import MinwarpError
 
-EFFECT_NAMES = ("dof", "mb", "shadows")
-EFFECT_DIMENSIONS = {"mb": ("time",), "dof": ("lens_u", "lens_v"), "shadows": ("light_u", "light_v")}
+EFFECT_NAMES = ("dof", "mb", "shadows", "aberration")
+EFFECT_DIMENSIONS = {
+    "mb": ("time",),
+    "dof": ("lens_u", "lens_v"),
+    "shadows": ("light_u", "light_v"),
+    "aberration": ("wavelength",),
+}
 
 
 @dataclass(frozen=True)
@@ -28,6 +34,7 @@ class Effects:
     shadows: bool
     shutter: tuple[float, float]
     skipped: tuple[tuple[str, str], ...] = ()  # (effect, reason) for effects left out
+    aberration: bool = False
 
     @property
     def root_time(self) -> float:
@@ -42,7 +49,7 @@ class Effects:
     def dimensions(self) -> tuple[str, ...]:
         """Active sample-domain dimensions, in DESIGN.md order."""
         dims = []
-        for e in ("mb", "dof", "shadows"):
+        for e in ("mb", "dof", "shadows", "aberration"):
             if getattr(self, e):
                 dims.extend(EFFECT_DIMENSIONS[e])
         return tuple(dims)
@@ -77,11 +84,13 @@ def resolve_effects(scene, camera: str | None, frame: float, request: str = "aut
         "dof": _why_no_dof(root.camera),
         "mb": _why_no_mb(scene, camera, shutter, cam),
         "shadows": _why_no_shadows(root, shading),
+        "aberration": None,
     }
     if req == "none":
         on = {e: False for e in EFFECT_NAMES}
         skipped = tuple((e, "--effects none") for e in EFFECT_NAMES)
     elif req == "auto":
+        why_not["aberration"] = "no chromatic aberration unless asked for (--effects ...,aberration) → no wavelength dimension"
         on = {e: why_not[e] is None for e in EFFECT_NAMES}
         skipped = tuple((e, why_not[e]) for e in EFFECT_NAMES if why_not[e] is not None)
     else:
@@ -90,7 +99,7 @@ def resolve_effects(scene, camera: str | None, frame: float, request: str = "aut
                 raise MinwarpError(f"--effects {e} is impossible: {why_not[e]}")
         on = {e: e in req for e in EFFECT_NAMES}
         skipped = tuple((e, "not requested") for e in EFFECT_NAMES if e not in req)
-    return Effects(on["dof"], on["mb"], on["shadows"], shutter, skipped)
+    return Effects(on["dof"], on["mb"], on["shadows"], shutter, skipped, on["aberration"])
 
 
 def _why_no_dof(cam) -> str | None:

@@ -18,6 +18,10 @@ K = 13): the weights ``w_i`` become large and cancel, and evaluated in float32 t
   the standard way (Fasshauer 2007, ch. 6), so linear motion is reproduced exactly;
 - **rank-revealing QR** (column pivoting) drops directions with ``|R_ii| < rcond |R_00|``, so
   near-duplicate pilots cost accuracy only between them, never blow up;
+- **kinks**: USD interpolates motion linearly between authored time samples, so a shutter that
+  straddles a sample (the usual case: shutter -0.25..0.25 around a keyed frame) has a kink at
+  the root. A hinge term ``|s_time - k|`` per authored sample time k inside the shutter (at most
+  :data:`MAX_KINKS`) lets the model bend exactly there (measured: 3.3 px → see the closing note);
 - **kernel scale**: the paper's ``a = 2 n_d`` unless the system's condition number exceeds
   :data:`MAX_CONDITION` (in one dimension it reaches 1e17 and the QR drops pilots): then ``a``
   is halved until it does not, so every pilot is interpolated exactly.
@@ -35,6 +39,8 @@ from usd_plugin.errors import MinwarpError
 MAX_CONDITION = 1e12
 #: smallest kernel scale tried (sample-domain units)
 MIN_KERNEL_SCALE = 1e-3
+#: most kinks (authored time samples inside the shutter) given hinge terms
+MAX_KINKS = 4
 
 
 def default_kernel_scale(n_d: int) -> float:
@@ -42,16 +48,32 @@ def default_kernel_scale(n_d: int) -> float:
     return 2.0 * n_d
 
 
-def factor_pilots(pilots: np.ndarray, poly_degree: int = 1, kernel_scale: float | None = None) -> CardinalBasis:
+def factor_pilots(pilots: np.ndarray, poly_degree: int = 1, kernel_scale: float | None = None, hinges=()) -> CardinalBasis:
     """Factor the system of ``pilots`` (K, n_d): the paper's kernel scale, or a smaller one
     (halved until the condition number is at most :data:`MAX_CONDITION`)."""
     n_d = pilots.shape[1]
     a = default_kernel_scale(max(n_d, 1)) if kernel_scale is None else float(kernel_scale)
-    basis = CardinalBasis.factor(pilots, a, poly_degree)
+    basis = CardinalBasis.factor(pilots, a, poly_degree, hinges=hinges)
     while kernel_scale is None and basis.condition_number > MAX_CONDITION and a > MIN_KERNEL_SCALE:
         a *= 0.5
-        basis = CardinalBasis.factor(pilots, a, poly_degree)
+        basis = CardinalBasis.factor(pilots, a, poly_degree, hinges=hinges)
     return basis
+
+
+def time_kinks(shot, shutter: tuple[float, float], max_kinks: int = MAX_KINKS) -> tuple[float, ...]:
+    """Time-dimension values in (-1, 1) of the authored samples strictly inside the shutter.
+
+    USD interpolates linearly between samples, so the motion of a point bends there; a hinge
+    term per kink lets the model follow the bend exactly. More than ``max_kinks`` samples in the
+    shutter (dense sub-frame sampling) means the motion is smooth at this scale: none are used.
+    """
+    t0, t1 = shutter
+    if t1 <= t0 or not hasattr(shot, "motion_sample_times"):
+        return ()
+    inside = [t for t in shot.motion_sample_times(t0, t1) if t0 < t < t1]
+    if len(inside) > max_kinks:
+        return ()
+    return tuple(float(2.0 * (t - t0) / (t1 - t0) - 1.0) for t in inside)
 
 
 def pilot_offsets(flows: np.ndarray, root: np.ndarray) -> np.ndarray:

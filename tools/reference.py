@@ -2,7 +2,8 @@
 
 Every pixel averages ``spp`` stratified samples over the active sample domain (DESIGN.md
 conventions): ``time`` over the shutter interval (object and camera motion), ``lens_u, lens_v``
-over the thin-lens aperture, ``light_u, light_v`` over every area light, plus the pixel area
+over the thin-lens aperture, ``light_u, light_v`` over every area light, ``wavelength`` (chromatic aberration: the ray leaves through the
+undistorted pixel position and the sample is tinted by the wavelength's RGB response), plus the pixel area
 (box filter) and, with a dome light, one cosine-weighted ambient-occlusion ray per sample.
 Shading is the same function the LDI uses (:func:`planner.shading.shade`), so the reference
 differs from a warped result only by what warping gets wrong.
@@ -23,8 +24,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import qmc
 
-from planner.camera import ThinLensCamera
+from planner.camera import ThinLensCamera, concentric_disk
 from planner.effects import Effects
+from planner.flow.aberration import undistort, wavelength_tint
 from planner.raytrace import RayScene
 from planner.shading import albedo_at, shade, shaded_lights
 
@@ -100,6 +102,7 @@ class _Layout:
     lens: int
     light: int
     dome: int
+    wavelength: int
     size: int
 
 
@@ -111,9 +114,10 @@ def _dimension_layout(effects: Effects, pixel_filter: str, scene, camera, frame,
         ("lens", effects.dof),
         ("light", effects.shadows),
         ("dome", shading == "lit" and _has_dome(scene, camera, effects.root_time, frame)),
+        ("wavelength", effects.aberration),
     ):
         cols[name] = col if on else -1
-        col += 2 if on else 0
+        col += (1 if name == "wavelength" else 2) if on else 0
     return _Layout(size=max(col, 1), **cols)
 
 
@@ -156,10 +160,13 @@ def _trace_batch(rs, cam, snap, lights, shading, layout: _Layout, pixel, u) -> n
     else:
         px += 0.5
         py += 0.5
+    wavelength = None
+    if layout.wavelength >= 0:
+        wavelength = 2.0 * u[:, layout.wavelength] - 1.0
+        px, py = undistort(np.stack([px, py], axis=-1), cam.width, cam.height, wavelength).T
     lens_u = lens_v = 0.0
-    if layout.lens >= 0:
-        lens_u = 2.0 * u[:, layout.lens] - 1.0
-        lens_v = 2.0 * u[:, layout.lens + 1] - 1.0
+    if layout.lens >= 0:  # stratified square → uniform disk (the lens domain)
+        lens_u, lens_v = concentric_disk(2.0 * u[:, layout.lens] - 1.0, 2.0 * u[:, layout.lens + 1] - 1.0)
     origins, dirs = cam.world_rays(px, py, lens_u, lens_v)
     hits = rs.intersect(origins, dirs)
     out = np.zeros((n, 4))
@@ -177,6 +184,8 @@ def _trace_batch(rs, cam, snap, lights, shading, layout: _Layout, pixel, u) -> n
         radiance = shade(rs, position, normal, dirs[idx], albedo, light_uv, dome_xi, lights).radiance("lit")
     else:
         radiance = albedo
+    if wavelength is not None:
+        radiance = radiance * wavelength_tint(wavelength[idx])
     out[idx, :3] = radiance
     out[idx, 3] = 1.0
     return out

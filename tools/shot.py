@@ -44,6 +44,9 @@ class Shot:
     def has_motion(self, t0: float, t1: float, camera: str | None = None) -> bool:
         return self.scene.has_motion(t0, t1, self.camera)
 
+    def motion_sample_times(self, t0: float, t1: float, camera: str | None = None) -> list[float]:
+        return self.scene.motion_sample_times(t0, t1, self.camera)
+
     def _override(self, cam: CameraState) -> CameraState:
         changes = {}
         if self.fstop is not None:

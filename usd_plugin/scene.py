@@ -153,6 +153,23 @@ class Scene:
             warnings=tuple(self.warnings),
         )
 
+    def motion_sample_times(self, t0: float, t1: float, camera: str | None = None) -> list[float]:
+        """Sorted authored sample times in [t0, t1] of everything that can move the image: the
+        varying items (points, xforms, instancers, visibility) and the camera's xforms.
+
+        Between two of them USD interpolates linearly, so motion can bend only there (the
+        flow model puts its kinks at these times).
+        """
+        t0, t1 = sorted((float(t0), float(t1)))
+        path = self.resolve_camera(camera)
+        times: set[float] = set()
+        for it in self._items:
+            if it.varies:
+                times |= it.sample_times(t0, t1)
+        if path is not None:
+            times |= xform_sample_times(self.stage.GetPrimAtPath(path), t0, t1)
+        return sorted(t for t in times if t0 <= t <= t1)
+
     def has_motion(self, t0: float, t1: float, camera: str | None = None) -> bool:
         """Whether any item's world points or the camera's world_from_camera differ in [t0, t1].
 
@@ -162,12 +179,7 @@ class Scene:
         t0, t1 = sorted((float(t0), float(t1)))
         path = self.resolve_camera(camera)
         varying = [it for it in self._items if it.varies]
-        times = {t0, t1}
-        for it in varying:
-            times |= it.sample_times(t0, t1)
-        if path is not None:
-            times |= xform_sample_times(self.stage.GetPrimAtPath(path), t0, t1)
-        times = sorted(times)
+        times = sorted({t0, t1} | set(self.motion_sample_times(t0, t1, camera)))
         with diagnostics(self._warn):
             ref_cam = self.camera_at(t0, path).world_from_camera if path else None
             ref = self._varying_points(varying, t0)

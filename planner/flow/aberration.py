@@ -23,3 +23,37 @@ def aberrate(screen: np.ndarray, width: int, height: int, wavelength: float, alp
     out = screen.copy()
     out[:, :2] = c + d * (1.0 + wavelength * (alpha * r + beta * r * r))
     return out
+
+
+def undistort(screen_xy: np.ndarray, width: int, height: int, wavelength, alpha=DEFAULT_ALPHA, beta=DEFAULT_BETA, iterations: int = 8) -> np.ndarray:
+    """Inverse of :func:`aberrate` on (n, 2) screen positions: where a pixel's ray leaves the lens.
+
+    Solves ``rho = r (1 + lambda (alpha r + beta r^2))`` for r by Newton's method (monotone for
+    the small coefficients used here); ``wavelength`` is a scalar or (n,). Float64.
+    """
+    c = np.array([0.5 * width, 0.5 * height])
+    half_diag = 0.5 * np.hypot(width, height)
+    d = (np.asarray(screen_xy, np.float64) - c) / half_diag
+    rho = np.linalg.norm(d, axis=-1)
+    lam = np.broadcast_to(np.asarray(wavelength, np.float64), rho.shape)
+    r = rho.copy()
+    for _ in range(iterations):
+        g = r * (1.0 + lam * (alpha * r + beta * r * r)) - rho
+        dg = 1.0 + lam * (2.0 * alpha * r + 3.0 * beta * r * r)
+        r = r - g / dg
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(rho > 0.0, r / rho, 1.0)
+    return c + d * half_diag * scale[:, None]
+
+
+def wavelength_tint(wavelength) -> np.ndarray:
+    """(n, 3) linear RGB weight of wavelength samples in [-1, 1] (-1 blue, 0 green, +1 red).
+
+    Tent responses whose mean over a uniform wavelength is (1, 1, 1), so averaging all
+    wavelength samples of a white surface gives white.
+    """
+    w = np.atleast_1d(np.asarray(wavelength, np.float64))
+    red = 4.0 * np.clip(w, 0.0, None)
+    green = 2.0 * (1.0 - np.abs(w))
+    blue = 4.0 * np.clip(-w, 0.0, None)
+    return np.stack([red, green, blue], axis=-1)

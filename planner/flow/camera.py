@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from planner.camera import ThinLensCamera, concentric_disk
+from planner.camera import ThinLensCamera
 
 
 def project(
@@ -23,12 +23,13 @@ def project(
 ) -> np.ndarray:
     """(n, 3) float64 (screen x, screen y in pixels, depth in scene units) of world points.
 
+    ``lens_u, lens_v`` are a point of the unit disk (see :mod:`planner.camera`).
     ``view_offset`` is the centre of projection in camera XY, scene units (0 for the root view).
     """
     m = camera.state.camera_from_world
     pc = points_world @ m[:3, :3].T + m[:3, 3]
-    dx, dy = concentric_disk(lens_u, lens_v)
-    lens = np.array([dx * camera.lens_radius + view_offset[0], dy * camera.lens_radius + view_offset[1], 0.0])
+    r = camera.lens_radius
+    lens = np.array([lens_u * r + view_offset[0], lens_v * r + view_offset[1], 0.0])
     if not np.any(lens):
         return camera.project(pc)
     depth = -pc[:, 2]

@@ -34,6 +34,9 @@ def test_flow_lands_where_the_ray_tracer_sees_the_same_surface(tmp_path, name):
     np.testing.assert_allclose(f0[..., 1][cov], ys[cov], atol=1e-4)
     np.testing.assert_allclose(f0[..., 2][cov], ldi.depth[0][cov], rtol=1e-6)
     samples = np.random.default_rng(7).uniform(-1, 1, (5, domain.n_d))
+    if "lens_u" in domain.names:  # lens samples are points of the unit disk
+        i = domain.index("lens_u")
+        samples[:, i : i + 2] *= 0.7
     flows = exact_flow(ldi, domain, samples, ctx)
     checked = 0
     for s, flow in zip(samples, flows):
