@@ -5,26 +5,39 @@ Layout of ``DIR/flow.usdc`` (the schema is ``usd_plugin/schema.usda``)::
     /MinwarpPlan            MinwarpPlan_1, default prim; scene (relative asset path), camera,
                             frame, resolution, sample domain, lights; plan attributes (empty
                             while ``minwarp:contents = "flow"``); MinwarpLdiLayerAPI_1:layer<k>
-    /MinwarpPlan/FlowModel  MinwarpFlowModel_1: kernel, a, degree, K pilots, condition number
+    /MinwarpPlan/FlowModel  MinwarpFlowModel_1: kernel, a, degree, K pilots, condition number,
+                            layerSources (one string per flow layer f < F)
     DIR/flow.ldi.exr        the LDI, exactly as :meth:`Ldi.write_exr` writes it (always FLOAT /
-                            UINT: the LDI ignores ``precision``); one part per layer
-    DIR/flow.flow.exr       the flow model per LDI pixel, one part per layer (``layer<k>``), ZIP:
+                            UINT: the LDI ignores ``precision``); one part per LDI layer
+                            (``layer<k>``)
+    DIR/flow.flow.exr       the flow model (cardinal form, see flowschema/flow.py) per pixel, one
+                            part per *flow* layer, ``flow<f>`` for f < F (named ``flow`` so they
+                            are never mistaken for the LDI's ``layer<k>``: F may exceed L), ZIP:
 
     ======================  ============  ==============================================
     channels                type          meaning
     ======================  ============  ==============================================
     root.X, root.Y, root.Z  FLOAT         flow at s = 0: screen x, y (pixels), depth (scene units)
     valid                   UINT          1 where the pixel carries flow, else 0
-    rbf<i>.X, .Y, .Z        HALF | FLOAT  RBF weight of pilot i, i < K (``precision``)
-    poly<j>.X, .Y, .Z       HALF | FLOAT  polynomial coefficient j, j < P
+    pilot<i>.X, .Y, .Z      HALF | FLOAT  pilot offset f(0, s_i) - root, i < K (``precision``)
     ======================  ============  ==============================================
+
+    No polynomial channels: ``poly_degree`` only changes the K cardinal coefficients c(s),
+    which are computed from the pilots. The header metadata (JSON, every part) holds
+    ``format = "minwarp.flow"``, ``version``, ``pilots`` (K), ``precision`` and
+    ``layer_sources`` (the same list as ``minwarp:flow:layerSources``).
+
+Flow layer sources (``FlowModel.layer_sources``, F entries): ``surface:<k>`` (geometric flow of
+LDI layer k) or ``shadow:<k>:<light>`` (shadow flow of LDI layer k's visibility of light index
+``light`` in ``minwarp:lights:paths``); indices plain decimal, k < L, light < n_lights, no
+repeats. Writing and reading refuse anything else with a MinwarpError.
 
 Every schema attribute is authored explicitly (stock USD without the plugin reads all of it);
 asset paths are relative to the layer; the layer sublayers and references nothing, and the
 scene file is only read. All files of one write go to temporary names first and are renamed
 into place together at the end (side-cars first, the layer last); on failure the temporaries
-are removed and earlier files stay as they were. Round trips are exact, except weights with
-``precision="half"`` (relative error <= 2^-11). ``.usdz`` packages come from
+are removed and earlier files stay as they were. Round trips are exact, except the pilot
+offsets with ``precision="half"`` (relative error <= 2^-11). ``.usdz`` packages come from
 ``UsdUtils.CreateNewUsdzPackage`` and hold the layer, its side-cars and the scene with its own
 dependencies (``minwarp:scene`` is an asset dependency); side-cars are read from inside them.
 """
@@ -46,13 +59,13 @@ from flowschema.flow import FlowModel
 from flowschema.ldi import Ldi
 from usd_plugin import register as reg
 from usd_plugin.errors import MinwarpError
-from usd_plugin.validators import asset_as_file, authored, ldi_layer_names
+from usd_plugin.validators import (FLOW_SIDE_CAR_FORMAT, asset_as_file, authored, flow_channel_names,
+                                   flow_part_name, layer_source_problems, ldi_layer_names)
 
 PLAN_PATH = "/MinwarpPlan"
 FLOW_PATH = "/MinwarpPlan/FlowModel"
 PRECISIONS = {"half": np.float16, "float": np.float32}
 HALF_MAX = 65504.0
-FLOW_SIDE_CAR_FORMAT = "minwarp.flow"
 _LAYER_SUFFIXES = (".usdc", ".usda", ".usd")
 
 
@@ -62,8 +75,9 @@ def write_flow(path, ldi: Ldi, flow: FlowModel, scene_path, precision: str = "ha
     """Write ``ldi`` and ``flow`` as the plan layer ``path`` (.usdc/.usda/.usd/.usdz) with side-cars.
 
     ``scene_path`` is the USD scene the LDI was rendered from; it must exist and is recorded
-    relative to the layer. ``precision`` ("half" | "float") is the EXR pixel type of the flow
-    weights. Returns ``path``. MinwarpError for bad arguments; nothing is left half-written.
+    relative to the layer. ``precision`` ("half" | "float") is the EXR pixel type of the pilot
+    offsets (``flow.weights``). ``flow.layer_sources`` must name LDI layers and lights of ``ldi``.
+    Returns ``path``. MinwarpError for bad arguments; nothing is left half-written.
     """
     path = Path(path)
     if precision not in PRECISIONS:
@@ -75,7 +89,8 @@ def write_flow(path, ldi: Ldi, flow: FlowModel, scene_path, precision: str = "ha
         raise MinwarpError(f"{scene}: scene file not found")
     _check_shapes(ldi, flow)
     if precision == "half" and np.any(np.abs(flow.weights[np.isfinite(flow.weights)]) > HALF_MAX):
-        raise MinwarpError(f"{path}: flow weights exceed the half range ({HALF_MAX}); write with precision='float'")
+        raise MinwarpError(f"{path}: flow pilot offsets (FlowModel.weights) exceed the half range ({HALF_MAX}); "
+                           f"write with precision='float'")
     if path.suffix == ".usdz":
         return _write_usdz(path, ldi, flow, scene.resolve(), precision)
     weights = flow.weights.astype(PRECISIONS[precision])
@@ -85,7 +100,7 @@ def write_flow(path, ldi: Ldi, flow: FlowModel, scene_path, precision: str = "ha
     ldi_name, flow_name = f"{stem}.ldi.exr", f"{stem}.flow.exr"
     ldi_rel = dataclasses.replace(ldi, scene_path=scene_rel)
     flow_meta = {"format": FLOW_SIDE_CAR_FORMAT, "version": reg.SCHEMA_VERSION, "pilots": flow.n_pilots,
-                 "poly_terms": flow.n_poly, "precision": precision}
+                 "precision": precision, "layer_sources": list(flow.layer_sources)}
     _commit(out_dir, [
         (ldi_name, ldi_rel.write_exr),
         (flow_name, lambda tmp: exr_io.write_parts(tmp, _flow_parts(flow, weights), flow_meta)),
@@ -95,14 +110,31 @@ def write_flow(path, ldi: Ldi, flow: FlowModel, scene_path, precision: str = "ha
     return path
 
 
+def _check_layer_sources(sources, n_ldi_layers: int, n_lights: int, where: str) -> None:
+    """MinwarpError naming ``where`` and the first bad entry (and how many more) of ``sources``."""
+    problems = layer_source_problems(sources, n_ldi_layers, n_lights)
+    if problems:
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        raise MinwarpError(f"{where} {problems[0]}{more}")
+
+
 def _check_shapes(ldi: Ldi, flow: FlowModel) -> None:
-    lhw = ldi.depth.shape
-    k, n_d, p = flow.n_pilots, flow.domain.n_d, flow.n_poly
-    expect = {"root": (*lhw, 3), "weights": (*lhw, k + p, 3), "valid": lhw, "pilots": (k, n_d)}
+    sources = flow.layer_sources
+    if isinstance(sources, str) or not all(isinstance(x, str) for x in sources):
+        raise MinwarpError(f"FlowModel.layer_sources must be a sequence of strings, got {sources!r}")
+    _check_layer_sources(list(sources), ldi.layer_count, len(ldi.light_paths), "FlowModel.layer_sources")
+    kinks = getattr(flow, "time_kinks", ())
+    if len(kinks):  # they change c(s); dropping them would silently change the read-back model
+        raise MinwarpError(f"FlowModel.time_kinks {tuple(kinks)}: hinge terms are not part of the "
+                           f"MinwarpFlowModel_1 file layout yet; this flow model cannot be written")
+    fhw = (len(sources), *ldi.depth.shape[1:])
+    k, n_d = flow.n_pilots, flow.domain.n_d
+    expect = {"root": (*fhw, 3), "weights": (*fhw, k, 3), "valid": fhw, "pilots": (k, n_d)}
     for name, shape in expect.items():
         if tuple(getattr(flow, name).shape) != shape:
             got = getattr(flow, name).shape
-            raise MinwarpError(f"FlowModel.{name} has shape {got}, expected {shape} for this LDI")
+            raise MinwarpError(f"FlowModel.{name} has shape {got}, expected {shape} "
+                               f"({len(sources)} flow layers of this LDI, K = {k})")
 
 
 def _relative(target: Path, start: Path) -> str:
@@ -112,16 +144,17 @@ def _relative(target: Path, start: Path) -> str:
 
 
 def _flow_parts(flow: FlowModel, weights: np.ndarray) -> list:
-    names = [f"rbf{i}" for i in range(flow.n_pilots)] + [f"poly{j}" for j in range(flow.n_poly)]
+    """One part ``flow<f>`` per flow layer, channels in :func:`flow_channel_names` order."""
     parts = []
-    for layer in range(flow.root.shape[0]):
+    for layer in range(len(flow.layer_sources)):
         ch = {f"root.{c}": np.ascontiguousarray(flow.root[layer, ..., i], np.float32)
               for i, c in enumerate("XYZ")}
         ch["valid"] = flow.valid[layer].astype(np.uint32)
-        for t, name in enumerate(names):
+        for t in range(flow.n_pilots):
             for i, c in enumerate("XYZ"):
-                ch[f"{name}.{c}"] = np.ascontiguousarray(weights[layer, ..., t, i])
-        parts.append((f"layer{layer}", ch))
+                ch[f"pilot{t}.{c}"] = np.ascontiguousarray(weights[layer, ..., t, i])
+        assert list(ch) == flow_channel_names(flow.n_pilots)
+        parts.append((flow_part_name(layer), ch))
     return parts
 
 
@@ -179,6 +212,7 @@ def _stage(ldi: Ldi, flow: FlowModel, scene_rel: str, precision: str, side_cars,
         "minwarp:flow:pilotCount": flow.n_pilots,
         "minwarp:flow:pilots": Vt.DoubleArray.FromNumpy(np.ascontiguousarray(flow.pilots, np.float64).ravel()),
         "minwarp:flow:conditionNumber": float(flow.condition_number),
+        "minwarp:flow:layerSources": list(flow.layer_sources),
         "minwarp:flow:file": Sdf.AssetPath("./" + flow_name),
         "minwarp:flow:precision": precision,
     })
@@ -335,7 +369,9 @@ def read_flow(path) -> tuple[Ldi, FlowModel, dict]:
         raise MinwarpError(f"{path}: LDI side-car holds {ldi.layer_count} layers of {ldi.width}x{ldi.height}, "
                            f"the layer promises {len(layers)} of {w}x{h}")
     ldi = dataclasses.replace(ldi, scene_path=meta["scene_path"])
-    flow = _read_flow_model(path, plan, model, meta, ldi.depth.shape)
+    _check_layer_sources(meta["flow_layers"], ldi.layer_count, len(ldi.light_paths),
+                         f"{path}: {model.GetPath()}.minwarp:flow:layerSources")
+    flow = _read_flow_model(path, plan, model, meta, ldi.depth.shape[1:])
     return ldi, flow, meta
 
 
@@ -348,15 +384,13 @@ def _read_side_car(resolved: str, read):
             raise MinwarpError(str(err).replace(local, resolved)) from None
 
 
-def _read_flow_model(path, plan, model, meta, lhw) -> FlowModel:
+def _read_flow_model(path, plan, model, meta, hw) -> FlowModel:
     domain = _domain(plan, path)
-    k = meta["n_pilots"]
+    k, sources = meta["n_pilots"], meta["flow_layers"]
     pilots = np.array(_req(model, "minwarp:flow:pilots", path), np.float64)
     if pilots.size != k * domain.n_d:
         raise MinwarpError(f"{path}: {model.GetPath()}.minwarp:flow:pilots has {pilots.size} values, "
                            f"expected {k} x {domain.n_d}")
-    degree = int(_req(model, "minwarp:flow:polyDegree", path))
-    n_poly = 0 if degree == 0 else 1 + domain.n_d
     resolved = _side_car(model, "minwarp:flow:file", path)
     parts, side_meta = _read_side_car(resolved, exr_io.read_parts)
     if side_meta.get("format") != FLOW_SIDE_CAR_FORMAT:
@@ -364,26 +398,40 @@ def _read_flow_model(path, plan, model, meta, lhw) -> FlowModel:
     if int(side_meta.get("version", 0)) > reg.SCHEMA_VERSION:
         raise MinwarpError(f"{resolved}: flow side-car version {side_meta['version']} is newer than this "
                            f"minwarp supports ({reg.SCHEMA_VERSION}); upgrade minwarp")
+    if side_meta.get("layer_sources") != sources or side_meta.get("pilots") != k:
+        raise MinwarpError(f"{resolved}: flow side-car holds flow layers {side_meta.get('layer_sources')} with "
+                           f"{side_meta.get('pilots')} pilots, the layer promises {sources} with {k}")
     by_name = dict(parts)
-    names = ["root"] + [f"rbf{i}" for i in range(k)] + [f"poly{j}" for j in range(n_poly)]
-    try:
-        ch = [by_name[f"layer{layer}"] for layer in range(lhw[0])]
-        xyz = np.stack([np.stack([np.stack([c[f"{n}.{x}"] for x in "XYZ"], -1) for n in names], -2) for c in ch])
-        valid = np.stack([c["valid"] != 0 for c in ch])
-    except KeyError as err:
-        raise MinwarpError(f"{resolved}: flow side-car lacks part or channel {err.args[0]}") from None
-    if xyz.shape[:3] != tuple(lhw):
-        raise MinwarpError(f"{resolved}: flow side-car is {xyz.shape[1:3]}, the LDI is {tuple(lhw[1:])}")
+    f_count = len(sources)
+    root = np.empty((f_count, *hw, 3), np.float32)
+    weights = np.empty((f_count, *hw, k, 3), np.float32)
+    valid = np.empty((f_count, *hw), bool)
+    for layer in range(f_count):
+        name = flow_part_name(layer)
+        ch = by_name.get(name)
+        if ch is None:
+            raise MinwarpError(f"{resolved}: flow side-car lacks part {name!r} (flow layer {sources[layer]!r})")
+        missing = [c for c in flow_channel_names(k) if c not in ch]
+        if missing:
+            raise MinwarpError(f"{resolved}: flow side-car part {name} lacks channel {missing[0]!r}")
+        if ch["valid"].shape != tuple(hw):
+            raise MinwarpError(f"{resolved}: flow side-car part {name} is {ch['valid'].shape}, the LDI is {tuple(hw)}")
+        for i, c in enumerate("XYZ"):
+            root[layer, ..., i] = ch[f"root.{c}"]
+            for t in range(k):
+                weights[layer, ..., t, i] = ch[f"pilot{t}.{c}"]  # half -> float32 is exact
+        valid[layer] = ch["valid"] != 0
     return FlowModel(
         domain=domain,
         pilots=pilots.reshape(k, domain.n_d),
-        root=xyz[..., 0, :].astype(np.float32),
-        weights=xyz[..., 1:, :].astype(np.float32),
+        root=root,
+        weights=weights,
         valid=valid,
         kernel_scale=float(_req(model, "minwarp:flow:kernelScale", path)),
-        poly_degree=degree,
+        poly_degree=int(_req(model, "minwarp:flow:polyDegree", path)),
         condition_number=float(_req(model, "minwarp:flow:conditionNumber", path)),
         kernel=str(_req(model, "minwarp:flow:kernel", path)),
+        layer_sources=tuple(sources),
     )
 
 
@@ -393,7 +441,8 @@ def info(path) -> dict:
     Keys: ``file, schema_version, contents, scene, scene_path, camera, frame, time_code,
     resolution [w, h], domain [{name, lo, hi}], skipped_dimensions [{name, reason}], n_pilots,
     kernel, kernel_scale, poly_degree, condition_number (None if NaN), precision,
-    lights [{path, kind}], ldi_layers [{name, file, part, coverage, depth_range}]``.
+    flow_layers [source string per flow layer], lights [{path, kind}],
+    ldi_layers [{name, file, part, coverage, depth_range}]``.
     """
     _, plan, model = _open_plan(path)
     return _info(path, plan, model)
@@ -418,6 +467,7 @@ def _info(path, plan, model) -> dict:
     out.update({k: t(r(model, a)) for k, (a, t) in _FLOW_KEYS.items()})
     if math.isnan(out["condition_number"]):
         out["condition_number"] = None  # JSON has no NaN
+    out["flow_layers"] = [str(v) for v in r(model, "minwarp:flow:layerSources")]
     out["lights"] = [{"path": p, "kind": str(k)}
                      for p, k in zip(r(plan, "minwarp:lights:paths"), r(plan, "minwarp:lights:kinds"))]
     out["ldi_layers"] = []

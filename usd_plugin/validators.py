@@ -8,9 +8,14 @@ name                           runs on              checks
 =============================  ===================  ==========================================
 ``minwarp:SchemaVersion``      MinwarpPlan_1        ``minwarp:schemaVersion`` authored, 1..SCHEMA_VERSION
 ``minwarp:PlanShapes``         MinwarpPlan_1        array lengths against n_d, n_s, tiles, clusters, n_o
-``minwarp:FlowShapes``         MinwarpFlowModel_1   parent is a plan; pilots K x n_d, pilot 0 = 0
+``minwarp:FlowShapes``         MinwarpFlowModel_1   parent is a plan; pilots K x n_d, pilot 0 = 0;
+                                                    layerSources well-formed, unique, LDI layer
+                                                    and light indices in range
 ``minwarp:SideCars``           plan and flow prims  EXR side-cars resolve, open, have the parts,
                                                     channels and resolution the prims promise
+                                                    (flow: flow<f> per layerSources entry with
+                                                    root, valid, pilot<i> for i < K; header
+                                                    metadata agrees with layerSources and K)
 ``minwarp:LdiLayerAppliesTo``  every prim           MinwarpLdiLayerAPI_1 only on MinwarpPlan_1
                                                     (``ApplyAPI`` does not enforce
                                                     ``apiSchemaCanOnlyApplyTo``), names layer<k>
@@ -25,6 +30,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import json
 import math
 import os
 import re
@@ -37,7 +43,13 @@ from usd_plugin import register as reg
 KEYWORD = "minwarp"
 _EXR_MAGIC = b"\x76\x2f\x31\x01"
 _LAYER_NAME = re.compile(r"layer(0|[1-9][0-9]*)$")
+_INDEX = r"(0|[1-9][0-9]*)"
+_LAYER_SOURCE = re.compile(rf"(?:surface:{_INDEX}|shadow:{_INDEX}:{_INDEX})")
 _validators = None
+
+#: ``format`` in the flow side-car's header metadata
+FLOW_SIDE_CAR_FORMAT = "minwarp.flow"
+LAYER_SOURCE_FORMS = "'surface:<k>' or 'shadow:<k>:<light>'"
 
 
 # --- shared helpers (also used by flowschema.usd_io) -------------------------------------------
@@ -89,6 +101,50 @@ def ldi_layer_names(prim) -> list[str]:
     """Instance names of MinwarpLdiLayerAPI_1 applied to ``prim``, in authored order."""
     head = reg.LDI_LAYER_API + ":"
     return [s[len(head):] for s in prim.GetAppliedSchemas() if s.startswith(head)]
+
+
+# --- the flow side-car layout (also used by flowschema.usd_io) ----------------------------------
+
+def flow_part_name(f: int) -> str:
+    """Name of flow layer ``f``'s part in the flow side-car."""
+    return f"flow{f}"
+
+
+def flow_channel_names(n_pilots: int) -> list[str]:
+    """Channels of every flow side-car part: root.X/Y/Z, valid, pilot<i>.X/Y/Z for i < K."""
+    return [f"root.{c}" for c in "XYZ"] + ["valid"] + [f"pilot{i}.{c}" for i in range(n_pilots) for c in "XYZ"]
+
+
+def parse_layer_source(source) -> tuple[str, int, int | None]:
+    """``('surface', k, None)`` or ``('shadow', k, light)`` of a flow-layer source; ValueError if malformed.
+
+    Indices are plain decimal (no sign, no leading zeros), so each source has one spelling.
+    """
+    m = _LAYER_SOURCE.fullmatch(source) if isinstance(source, str) else None
+    if m is None:
+        raise ValueError(f"{source!r} is not {LAYER_SOURCE_FORMS}")
+    if m.group(1) is not None:
+        return "surface", int(m.group(1)), None
+    return "shadow", int(m.group(2)), int(m.group(3))
+
+
+def layer_source_problems(sources, n_ldi_layers: int, n_lights: int) -> list[str]:
+    """One phrase per bad entry of ``sources`` (malformed, LDI layer or light out of range, repeated)."""
+    out, seen = [], {}
+    for i, source in enumerate(sources):
+        try:
+            kind, k, light = parse_layer_source(source)
+        except ValueError as err:
+            out.append(f"entry {i}: {err}")
+            continue
+        if k >= n_ldi_layers:
+            out.append(f"entry {i} {source!r}: LDI layer {k} out of range (the LDI has {n_ldi_layers} layers)")
+        if light is not None and light >= n_lights:
+            out.append(f"entry {i} {source!r}: light {light} out of range (the LDI has {n_lights} lights)")
+        if source in seen:
+            out.append(f"entry {i} {source!r} repeats entry {seen[source]}")
+        seen.setdefault(source, i)
+    return out
 
 
 # --- the checks: each returns a list of one-line messages ---------------------------------------
@@ -224,17 +280,25 @@ def check_flow_shapes(prim) -> list[str]:
         msgs.append(f"{f}: {p}.minwarp:flow:polyDegree must be 0 or 1")
     if authored(prim, "minwarp:flow:precision") not in ("half", "float"):
         msgs.append(f"{f}: {p}.minwarp:flow:precision must be half or float")
+    sources = authored(prim, "minwarp:flow:layerSources")
+    if sources is None:
+        msgs.append(f"{f}: {p}.minwarp:flow:layerSources is not authored")
+    else:
+        n_lights = len(authored(parent, "minwarp:lights:paths") or [])
+        for problem in layer_source_problems(list(sources), len(ldi_layer_names(parent)), n_lights):
+            msgs.append(f"{f}: {p}.minwarp:flow:layerSources {problem}")
     return msgs
 
 
 def _exr_header(prim, attr_name):
-    """(parts {name: (width, height, channel names)}, None) or (None, message) for an asset attribute."""
+    """(parts {name: (width, height, channel names)}, metadata, None) or (None, None, message) for an
+    asset attribute; metadata is the JSON ``minwarp:metadata`` of the first part, None if absent."""
     where = f"{layer_file(prim)}: {prim.GetPath()}.{attr_name}"
     asset = authored(prim, attr_name)
     if asset is None or not asset.path:
-        return None, f"{where} is not authored"
+        return None, None, f"{where} is not authored"
     if not asset.resolvedPath:
-        return None, f"{where}: side-car '{asset.path}' not found"
+        return None, None, f"{where}: side-car '{asset.path}' not found"
     try:
         import OpenEXR
 
@@ -249,16 +313,21 @@ def _exr_header(prim, attr_name):
                 data = f.read(len(_EXR_MAGIC))
             source = resolved
         if not data.startswith(_EXR_MAGIC):
-            return None, f"{where}: side-car '{asset.path}' is not an OpenEXR file"
+            return None, None, f"{where}: side-car '{asset.path}' is not an OpenEXR file"
         exr = OpenEXR.File(source, header_only=True)
         parts = {}
         for part in exr.parts:
             lo, hi = part.header["dataWindow"]
             channels = {c.name for c in part.header["channels"]}
             parts[part.name()] = (int(hi[0] - lo[0] + 1), int(hi[1] - lo[1] + 1), channels)
+        raw = exr.parts[0].header.get("minwarp:metadata") if exr.parts else None
     except Exception as err:  # OpenEXR raises RuntimeError; Ar may give None
-        return None, f"{where}: side-car '{asset.path}' is not a readable EXR ({' '.join(str(err).split())})"
-    return parts, None
+        return None, None, f"{where}: side-car '{asset.path}' is not a readable EXR ({' '.join(str(err).split())})"
+    try:
+        meta = json.loads(raw) if raw is not None else None
+    except ValueError:
+        meta = None
+    return parts, meta if isinstance(meta, dict) else None, None
 
 
 def check_side_cars(prim) -> list[str]:
@@ -268,7 +337,7 @@ def check_side_cars(prim) -> list[str]:
         res = tuple(authored(prim, "minwarp:resolution") or (0, 0))
         for name in ldi_layer_names(prim):
             attr = f"{reg.LDI_LAYER_PREFIX}:{name}:file"
-            parts, err = _exr_header(prim, attr)
+            parts, _, err = _exr_header(prim, attr)
             part = authored(prim, f"{reg.LDI_LAYER_PREFIX}:{name}:part")
             if err:
                 msgs.append(err)
@@ -278,24 +347,36 @@ def check_side_cars(prim) -> list[str]:
                 msgs.append(f"{f}: {p}.{attr}: part {part} is {parts[part][:2]}, plan resolution is {res}")
         return msgs
     parent = prim.GetParent()
-    parts, err = _exr_header(prim, "minwarp:flow:file")
+    attr = "minwarp:flow:file"
+    parts, meta, err = _exr_header(prim, attr)
     if err:
         return [err]
+    where = f"{f}: {p}.{attr}"
+    if meta is None or meta.get("format") != FLOW_SIDE_CAR_FORMAT:
+        fmt = None if meta is None else meta.get("format")
+        return [f"{where}: side-car is not a minwarp flow side-car (format {fmt!r}, expected {FLOW_SIDE_CAR_FORMAT!r})"]
     k = authored(prim, "minwarp:flow:pilotCount") or 0
-    n_d = len(authored(parent, "minwarp:domain:names") or [])
-    n_poly = 0 if authored(prim, "minwarp:flow:polyDegree") == 0 else 1 + n_d
-    names = ["root"] + [f"rbf{i}" for i in range(k)] + [f"poly{j}" for j in range(n_poly)]
-    want = {"valid"} | {f"{n}.{c}" for n in names for c in "XYZ"}
+    sources = list(authored(prim, "minwarp:flow:layerSources") or [])
+    if meta.get("layer_sources") != sources:
+        msgs.append(f"{where}: side-car holds flow layers {meta.get('layer_sources')}, "
+                    f"minwarp:flow:layerSources says {sources}")
+    if meta.get("pilots") != k:
+        msgs.append(f"{where}: side-car holds {meta.get('pilots')} pilots, minwarp:flow:pilotCount is {k}")
+    want = set(flow_channel_names(k))
     res = tuple(authored(parent, "minwarp:resolution") or (0, 0))
-    for name in ldi_layer_names(parent):
+    for layer in range(len(sources)):
+        name = flow_part_name(layer)
         if name not in parts:
-            msgs.append(f"{f}: {p}.minwarp:flow:file: side-car has no part {name!r}")
+            msgs.append(f"{where}: side-car has no part {name!r} (layerSources entry {layer})")
         elif parts[name][:2] != res:
-            msgs.append(f"{f}: {p}.minwarp:flow:file: part {name} is {parts[name][:2]}, plan resolution is {res}")
+            msgs.append(f"{where}: part {name} is {parts[name][:2]}, plan resolution is {res}")
         elif want - parts[name][2]:
             missing = sorted(want - parts[name][2])
             more = " ..." if len(missing) > 4 else ""
-            msgs.append(f"{f}: {p}.minwarp:flow:file: part {name} lacks channels {missing[:4]}{more}")
+            msgs.append(f"{where}: part {name} lacks channels {missing[:4]}{more}")
+    extra = sorted(set(parts) - {flow_part_name(layer) for layer in range(len(sources))})
+    if extra:
+        msgs.append(f"{where}: side-car has parts {extra} beyond the {len(sources)} of layerSources")
     return msgs
 
 
@@ -317,7 +398,8 @@ def check_ldi_layer_applies_to(prim) -> list[str]:
 _CHECKS = (
     ("SchemaVersion", check_schema_version, (reg.PLAN_TYPE,), "minwarp:schemaVersion is authored and supported"),
     ("PlanShapes", check_plan_shapes, (reg.PLAN_TYPE,), "plan array lengths agree with n_d, n_s, tiles and outputs"),
-    ("FlowShapes", check_flow_shapes, (reg.FLOW_TYPE,), "flow-model pilots agree with K and n_d"),
+    ("FlowShapes", check_flow_shapes, (reg.FLOW_TYPE,),
+     "flow-model pilots agree with K and n_d; layerSources well-formed and in range"),
     ("SideCars", check_side_cars, (reg.PLAN_TYPE, reg.FLOW_TYPE), "EXR side-cars are present and readable"),
     ("LdiLayerAppliesTo", check_ldi_layer_applies_to, (), "MinwarpLdiLayerAPI_1 only on MinwarpPlan_1 prims"),
 )

@@ -25,6 +25,8 @@ from usd_plugin.snapshot import CameraState
 REPO = Path(__file__).resolve().parents[2]
 L, H, W, N_LIGHTS, K, N_D = 2, 12, 16, 2, 5, 3
 HALF_RTOL, HALF_ATOL = 2.0**-11, 2.0**-24  # half: 11-bit mantissa; smallest subnormal step
+#: two surface flow layers and one shadow flow layer (LDI layer 0's visibility of light 1)
+MIXED = ("surface:0", "surface:1", "shadow:0:1")
 
 
 def make_ldi(seed: int = 0) -> Ldi:
@@ -49,27 +51,31 @@ def make_ldi(seed: int = 0) -> Ldi:
     )
 
 
-def make_flow(seed: int = 1, scale: float = 50.0) -> FlowModel:
-    """K = 5 pilots over (time, lens_u, lens_v), degree-1 polynomial (P = 4), seeded weights."""
+def make_flow(seed: int = 1, scale: float = 50.0, sources: tuple[str, ...] = ()) -> FlowModel:
+    """K = 5 pilots over (time, lens_u, lens_v), degree-1 polynomial, seeded pilot offsets (cardinal
+    form: pilot 0 is s = 0, so its offset is 0); one flow layer per source (default: per LDI layer)."""
     rng = np.random.default_rng(seed)
+    f = len(sources) or L
     why = "no area light -> no light dimensions"
     domain = SampleDomain(("time", "lens_u", "lens_v"), (-1.0, -1.0, -1.0), (1.0, 1.0, 0.75),
                           (("light_u", why), ("light_v", why)))
     pilots = rng.uniform(-1, 1, (K, N_D))
     pilots[0] = 0.0
     root = np.stack([*np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5), np.full((H, W), 4.0)], -1)
-    root = np.broadcast_to(root, (L, H, W, 3)).astype(np.float32).copy()
-    weights = (scale * rng.standard_normal((L, H, W, K + 1 + N_D, 3))).astype(np.float32)
-    return FlowModel(domain=domain, pilots=pilots, root=root, weights=weights, valid=rng.random((L, H, W)) > 0.2,
-                     kernel_scale=2.0 * N_D, poly_degree=1, condition_number=123.25)
+    root = np.broadcast_to(root, (f, H, W, 3)).astype(np.float32).copy()
+    root[..., 2] += np.arange(f, dtype=np.float32)[:, None, None]  # layers differ
+    weights = (scale * rng.standard_normal((f, H, W, K, 3))).astype(np.float32)
+    weights[..., 0, :] = 0.0
+    return FlowModel(domain=domain, pilots=pilots, root=root, weights=weights, valid=rng.random((f, H, W)) > 0.2,
+                     kernel_scale=2.0 * N_D, poly_degree=1, condition_number=123.25, layer_sources=sources)
 
 
-def write_sample(tmp_path: Path, precision: str = "float", name: str = "plans/flow.usdc"):
+def write_sample(tmp_path: Path, precision: str = "float", name: str = "plans/flow.usdc", sources=()):
     """(layer path, scene path, ldi, flow): a scene at tmp/shot.usda and the layer in tmp/plans."""
     scene = tmp_path / "shot.usda"
     if not scene.exists():
         scene.write_text('#usda 1.0\n(\n    defaultPrim = "World"\n)\n\ndef Xform "World"\n{\n}\n')
-    ldi, flow = make_ldi(), make_flow()
+    ldi, flow = make_ldi(), make_flow(sources=sources)
     out = usd_io.write_flow(tmp_path / name, ldi, flow, scene, precision=precision)
     return out, scene, ldi, flow
 
@@ -100,7 +106,8 @@ def test_float_round_trip_is_exact(tmp_path):
         assert getattr(flow2, name).dtype == getattr(flow, name).dtype, name
     assert (flow2.kernel_scale, flow2.poly_degree, flow2.condition_number, flow2.kernel) == (
         flow.kernel_scale, flow.poly_degree, flow.condition_number, flow.kernel)
-    assert meta["precision"] == "float"
+    assert flow2.layer_sources == flow.layer_sources == ("surface:0", "surface:1")
+    assert meta["precision"] == "float" and meta["flow_layers"] == ["surface:0", "surface:1"]
     s = np.array([0.3, -0.2, 0.5])
     np.testing.assert_array_equal(flow.evaluate(s), flow2.evaluate(s))
 
@@ -113,10 +120,118 @@ def test_half_round_trip_within_half_precision(tmp_path):
     np.testing.assert_allclose(flow2.weights, flow.weights, rtol=HALF_RTOL, atol=HALF_ATOL)
     assert not np.array_equal(flow2.weights, flow.weights)
     assert meta["precision"] == "half"
-    parts, _ = exr_io.read_parts(path.parent / "flow.flow.exr")
-    ch = dict(parts)["layer0"]
-    assert ch["rbf0.X"].dtype == np.float16 and ch["root.X"].dtype == np.float32 and ch["valid"].dtype == np.uint32
-    assert sorted(c for c in ch if c.startswith("poly")) == [f"poly{j}.{c}" for j in range(4) for c in "XYZ"]
+    parts, side_meta = exr_io.read_parts(path.parent / "flow.flow.exr")
+    assert [n for n, _ in parts] == ["flow0", "flow1"]
+    ch = dict(parts)["flow0"]
+    assert ch["pilot0.X"].dtype == np.float16 and ch["root.X"].dtype == np.float32 and ch["valid"].dtype == np.uint32
+    assert sorted(ch) == sorted(["root.X", "root.Y", "root.Z", "valid"]
+                                + [f"pilot{i}.{c}" for i in range(K) for c in "XYZ"])  # no poly channels
+    assert side_meta == {"format": "minwarp.flow", "version": 1, "pilots": K, "precision": "half",
+                         "layer_sources": ["surface:0", "surface:1"]}
+
+
+@pytest.mark.parametrize("precision", ["float", "half"])
+def test_surface_and_shadow_flow_layers_round_trip(tmp_path, precision):
+    """F = 3 flow layers over an L = 2 LDI: two surface layers and one shadow layer."""
+    path, _, ldi, flow = write_sample(tmp_path, precision, sources=MIXED)
+    assert flow.weights.shape == (3, H, W, K, 3) and flow.n_layers == 3 > ldi.layer_count
+    ldi2, flow2, meta = usd_io.read_flow(path)
+    assert_ldi_equal(ldi, ldi2)
+    assert flow2.layer_sources == MIXED and meta["flow_layers"] == list(MIXED)
+    assert usd_io.info(path)["flow_layers"] == list(MIXED)
+    np.testing.assert_array_equal(flow.root, flow2.root)
+    np.testing.assert_array_equal(flow.valid, flow2.valid)
+    np.testing.assert_array_equal(flow.pilots, flow2.pilots)
+    if precision == "float":
+        np.testing.assert_array_equal(flow.weights, flow2.weights)
+        s = np.array([0.3, -0.2, 0.5])
+        np.testing.assert_array_equal(flow.evaluate(s), flow2.evaluate(s))
+    else:
+        np.testing.assert_allclose(flow2.weights, flow.weights, rtol=HALF_RTOL, atol=HALF_ATOL)
+    assert flow2.weights.dtype == np.float32
+    parts, side_meta = exr_io.read_parts(path.parent / "flow.flow.exr")
+    assert [n for n, _ in parts] == ["flow0", "flow1", "flow2"] and side_meta["layer_sources"] == list(MIXED)
+
+
+@pytest.mark.parametrize("precision", ["float", "half"])
+def test_evaluate_at_root_sample_of_read_back_model_is_its_root(tmp_path, precision):
+    """s = 0 is pilot 0, whose stored offset is 0: the read-back model gives its root exactly (float32,
+    the GPU's precision; the roots here are >= 0.5, far above the ~1e-11 the other c_i(0) contribute)."""
+    _, flow2, _ = usd_io.read_flow(write_sample(tmp_path, precision, sources=MIXED)[0])
+    assert np.all(flow2.weights[..., 0, :] == 0.0)
+    np.testing.assert_array_equal(flow2.evaluate(np.zeros(N_D), dtype=np.float32), flow2.root)
+    np.testing.assert_allclose(flow2.evaluate(np.zeros(N_D)), flow2.root, rtol=0, atol=1e-9)
+
+
+@pytest.mark.xfail(strict=False, reason="flowschema/flow.py: CardinalBasis.coefficients(0) is the unit vector only "
+                                        "to ~1e-13 (QR solve), so float64 evaluate(0) misses root by ~1e-11 px")
+def test_evaluate_at_root_sample_is_exact_in_float64(tmp_path):
+    _, flow2, _ = usd_io.read_flow(write_sample(tmp_path, "float", sources=MIXED)[0])
+    np.testing.assert_array_equal(flow2.evaluate(np.zeros(N_D)), flow2.root.astype(np.float64))
+
+
+def test_default_layer_sources_are_one_surface_per_ldi_layer():
+    assert make_flow().layer_sources == ("surface:0", "surface:1")
+
+
+@pytest.mark.parametrize("sources, match", [
+    (("surface:0", "surface:2"), r"entry 1 'surface:2': LDI layer 2 out of range \(the LDI has 2 layers\)"),
+    (("surface:0", "shadow:1:2"), r"entry 1 'shadow:1:2': light 2 out of range \(the LDI has 2 lights\)"),
+    (("surface:0", "shadow:1"), r"entry 1: 'shadow:1' is not 'surface:<k>' or 'shadow:<k>:<light>'"),
+    (("surface:0", "surface:01"), r"entry 1: 'surface:01' is not"),
+    (("Surface:0", "surface:1"), r"entry 0: 'Surface:0' is not"),
+    (("surface:0", "surface:-1"), r"entry 1: 'surface:-1' is not"),
+    (("surface:0", " surface:1"), r"entry 1: ' surface:1' is not"),
+    (("surface:0", "surface:0"), r"entry 1 'surface:0' repeats entry 0"),
+])
+def test_bad_layer_sources_are_refused_on_write(tmp_path, sources, match):
+    scene = tmp_path / "shot.usda"
+    scene.write_text("#usda 1.0\n")
+    flow = make_flow(sources=sources)
+    with pytest.raises(MinwarpError, match=r"^FlowModel.layer_sources " + match):
+        usd_io.write_flow(tmp_path / "flow.usdc", make_ldi(), flow, scene)
+    assert sorted(os.listdir(tmp_path)) == ["shot.usda"]
+
+
+def test_layer_sources_must_match_the_flow_layers(tmp_path):
+    scene = tmp_path / "shot.usda"
+    scene.write_text("#usda 1.0\n")
+    flow = make_flow(sources=MIXED)
+    flow.layer_sources = MIXED[:2]
+    with pytest.raises(MinwarpError, match=r"FlowModel.root has shape \(3, 12, 16, 3\), expected \(2, 12, 16, 3\)"):
+        usd_io.write_flow(tmp_path / "flow.usdc", make_ldi(), flow, scene)
+    flow.layer_sources = "surface:0"
+    with pytest.raises(MinwarpError, match="FlowModel.layer_sources must be a sequence of strings"):
+        usd_io.write_flow(tmp_path / "flow.usdc", make_ldi(), flow, scene)
+    flow = make_flow()
+    flow.weights = np.zeros((L, H, W, K + 1 + N_D, 3), np.float32)  # the old layout with polynomial terms
+    old_layout = r"FlowModel.weights has shape \(2, 12, 16, 9, 3\), expected \(2, 12, 16, 5, 3\)"
+    with pytest.raises(MinwarpError, match=old_layout):
+        usd_io.write_flow(tmp_path / "flow.usdc", make_ldi(), flow, scene)
+    assert sorted(os.listdir(tmp_path)) == ["shot.usda"]
+
+
+def test_model_with_time_kinks_is_refused_not_truncated(tmp_path):
+    scene = tmp_path / "shot.usda"
+    scene.write_text("#usda 1.0\n")
+    flow = make_flow()
+    flow.time_kinks = (0.25,)
+    with pytest.raises(MinwarpError, match=r"FlowModel.time_kinks \(0.25,\): hinge terms are not part"):
+        usd_io.write_flow(tmp_path / "flow.usdc", make_ldi(), flow, scene)
+    assert sorted(os.listdir(tmp_path)) == ["shot.usda"]
+
+
+def test_hand_corrupted_layer_sources_are_refused_on_read(tmp_path):
+    path, _, _, _ = write_sample(tmp_path, sources=MIXED)
+    attr = "/MinwarpPlan/FlowModel.minwarp:flow:layerSources"
+    _edit(path, lambda l: l.GetAttributeAtPath(attr).__setattr__("default", ["surface:0", "surface:1", "shadow:0:9"]))
+    with pytest.raises(MinwarpError, match=r"flow.usdc: /MinwarpPlan/FlowModel.minwarp:flow:layerSources entry 2 "
+                                           r"'shadow:0:9': light 9 out of range"):
+        usd_io.read_flow(path)
+    _edit(path, lambda l: l.GetAttributeAtPath(attr).__setattr__("default", ["surface:0", "surface:1"]))
+    with pytest.raises(MinwarpError, match=r"flow.flow.exr: flow side-car holds flow layers \['surface:0', "
+                                           r"'surface:1', 'shadow:0:1'\] with 5 pilots, the layer promises"):
+        usd_io.read_flow(path)
 
 
 def test_half_overflow_is_refused(tmp_path):
@@ -139,6 +254,7 @@ def test_layout_relative_paths_and_info(tmp_path):
     assert [d["name"] for d in meta["skipped_dimensions"]] == ["light_u", "light_v"]
     assert meta["n_pilots"] == K and meta["resolution"] == [W, H] and meta["camera"] == "/World/Camera"
     assert [l["name"] for l in meta["ldi_layers"]] == ["layer0", "layer1"]
+    assert meta["flow_layers"] == ["surface:0", "surface:1"]
     assert {l["file"] for l in meta["ldi_layers"]} == {"./flow.ldi.exr"}
     assert meta["ldi_layers"][1]["coverage"] == pytest.approx(0.5)
     lo, hi = meta["ldi_layers"][0]["depth_range"]
@@ -199,7 +315,7 @@ print(json.dumps(out))
     r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=60)
     assert r.returncode == 0, r.stderr + r.stdout
     out = json.loads(r.stdout.strip().splitlines()[-1])
-    assert out["/MinwarpPlan"] > 40 and out["/MinwarpPlan/FlowModel"] == 8
+    assert out["/MinwarpPlan"] > 40 and out["/MinwarpPlan/FlowModel"] == 9
     assert out["pilots"] == flow.pilots.ravel().tolist()
 
 

@@ -7,8 +7,8 @@ import shutil
 import pytest
 
 import flowschema  # noqa: F401  (registers the schema before any stage is opened)
-from flowschema import usd_io
-from tests.flowschema.test_usd_io import write_sample
+from flowschema import exr_io, usd_io
+from tests.flowschema.test_usd_io import K, MIXED, write_sample
 from usd_plugin import validators
 from usd_plugin.validators import validate
 
@@ -45,9 +45,64 @@ def test_validators_are_registered_with_usd_validation():
     assert validators.register_validators() == validators.register_validators()
 
 
-def test_written_files_are_valid(flow_file):
+@pytest.fixture
+def mixed_file(tmp_path):
+    """Two surface flow layers and one shadow flow layer."""
+    return write_sample(tmp_path, sources=MIXED)[0]
+
+
+def test_written_files_are_valid(flow_file, mixed_file):
     assert validate(flow_file) == []
     assert validate(usd_io.package_usdz(flow_file)) == []  # side-cars read from inside the package
+    assert validate(mixed_file) == []
+    assert validate(usd_io.package_usdz(mixed_file)) == []
+
+
+SOURCES = "/MinwarpPlan/FlowModel.minwarp:flow:layerSources"
+
+
+@pytest.mark.parametrize("bad, problem", [
+    ("shadow:0:2", "entry 2 'shadow:0:2': light 2 out of range (the LDI has 2 lights)"),
+    ("shadow:2:0", "entry 2 'shadow:2:0': LDI layer 2 out of range (the LDI has 2 layers)"),
+    ("shadow:0", "entry 2: 'shadow:0' is not 'surface:<k>' or 'shadow:<k>:<light>'"),
+    ("surface:1", "entry 2 'surface:1' repeats entry 1"),
+])
+def test_hand_corrupted_layer_sources_are_caught(mixed_file, bad, problem):
+    edit(mixed_file, set_attr("/MinwarpPlan/FlowModel", "minwarp:flow:layerSources", ["surface:0", "surface:1", bad]))
+    mismatch = (f"{mixed_file}: /MinwarpPlan/FlowModel.minwarp:flow:file: side-car holds flow layers {list(MIXED)}, "
+                f"minwarp:flow:layerSources says {['surface:0', 'surface:1', bad]}")
+    assert validate(mixed_file) == [mismatch, f"{mixed_file}: {SOURCES} {problem}"]
+
+
+def test_layer_sources_must_be_authored_and_cover_the_side_car(mixed_file):
+    edit(mixed_file, lambda stage: stage.GetPrimAtPath("/MinwarpPlan/FlowModel").GetAttribute(
+        "minwarp:flow:layerSources").Clear())
+    msgs = validate(mixed_file)
+    assert f"{mixed_file}: {SOURCES} is not authored" in msgs
+    edit(mixed_file, set_attr("/MinwarpPlan/FlowModel", "minwarp:flow:layerSources", ["surface:0", "surface:1"]))
+    assert f"{mixed_file}: /MinwarpPlan/FlowModel.minwarp:flow:file: side-car has parts ['flow2'] beyond the 2 " \
+           f"of layerSources" in validate(mixed_file)
+
+
+def _rewrite_flow_side_car(path, fn):
+    side = path.parent / "flow.flow.exr"
+    parts, meta = exr_io.read_parts(side)
+    parts, meta = fn(parts, meta)
+    exr_io.write_parts(side, parts, meta)
+
+
+def test_flow_side_car_missing_pilot_channel_or_part_is_caught(mixed_file):
+    def drop_channel(parts, meta):
+        del dict(parts)["flow2"][f"pilot{K - 1}.Z"]
+        return parts, meta
+
+    _rewrite_flow_side_car(mixed_file, drop_channel)
+    where = f"{mixed_file}: /MinwarpPlan/FlowModel.minwarp:flow:file"
+    assert validate(mixed_file) == [f"{where}: part flow2 lacks channels ['pilot{K - 1}.Z']"]
+    _rewrite_flow_side_car(mixed_file, lambda parts, meta: (parts[:2], meta))
+    assert validate(mixed_file) == [f"{where}: side-car has no part 'flow2' (layerSources entry 2)"]
+    _rewrite_flow_side_car(mixed_file, lambda parts, meta: (parts, {**meta, "pilots": K + 1}))
+    assert f"{where}: side-car holds {K + 1} pilots, minwarp:flow:pilotCount is {K}" in validate(mixed_file)
 
 
 def test_pilot_count_mismatch_is_caught(flow_file):
@@ -82,10 +137,27 @@ def test_missing_and_unreadable_side_cars_are_named(flow_file):
     ]
 
 
-def test_side_car_with_wrong_channels_is_caught(flow_file):
+def test_ldi_file_as_flow_side_car_is_caught(flow_file):
     shutil.copy(flow_file.parent / "flow.ldi.exr", flow_file.parent / "flow.flow.exr")
-    msgs = validate(flow_file)
-    assert len(msgs) == 2 and all("minwarp:flow:file: part layer" in m and "lacks channels" in m for m in msgs), msgs
+    assert validate(flow_file) == [
+        f"{flow_file}: /MinwarpPlan/FlowModel.minwarp:flow:file: side-car is not a minwarp flow side-car "
+        f"(format 'minwarp.ldi', expected 'minwarp.flow')"]
+
+
+def test_old_rbf_poly_layout_is_caught(flow_file):
+    """A side-car in the pre-cardinal layout (layer<k> parts, rbf<i>/poly<j> channels) is rejected."""
+    def old(parts, meta):
+        renamed = [(name.replace("flow", "layer"), {c.replace("pilot", "rbf"): v for c, v in ch.items()})
+                   for name, ch in parts]
+        return renamed, meta
+
+    _rewrite_flow_side_car(flow_file, old)
+    where = f"{flow_file}: /MinwarpPlan/FlowModel.minwarp:flow:file"
+    assert validate(flow_file) == [
+        f"{where}: side-car has no part 'flow0' (layerSources entry 0)",
+        f"{where}: side-car has no part 'flow1' (layerSources entry 1)",
+        f"{where}: side-car has parts ['layer0', 'layer1'] beyond the 2 of layerSources",
+    ]
 
 
 def test_ldi_layer_api_only_on_plan_prims(flow_file):
