@@ -162,6 +162,11 @@ class CardinalBasis:
         x[self.perm[:k]] = z
         out = np.zeros((beta.shape[0], self.pilots.shape[0]))
         out[:, self.keep] = x[: used.shape[0]].T
+        # the cardinal property holds exactly at the pilots (s = 0 above all), not only to cond x eps
+        at = np.all(s[:, None, :] == used[None, :, :], axis=-1)
+        rows, cols = np.nonzero(at)
+        out[rows] = 0.0
+        out[rows, np.nonzero(self.keep)[0][cols]] = 1.0
         return out
 
 

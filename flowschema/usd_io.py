@@ -123,10 +123,8 @@ def _check_shapes(ldi: Ldi, flow: FlowModel) -> None:
     if isinstance(sources, str) or not all(isinstance(x, str) for x in sources):
         raise MinwarpError(f"FlowModel.layer_sources must be a sequence of strings, got {sources!r}")
     _check_layer_sources(list(sources), ldi.layer_count, len(ldi.light_paths), "FlowModel.layer_sources")
-    kinks = getattr(flow, "time_kinks", ())
-    if len(kinks):  # they change c(s); dropping them would silently change the read-back model
-        raise MinwarpError(f"FlowModel.time_kinks {tuple(kinks)}: hinge terms are not part of the "
-                           f"MinwarpFlowModel_1 file layout yet; this flow model cannot be written")
+    if flow.time_kinks and "time" not in flow.domain.names:
+        raise MinwarpError(f"FlowModel.time_kinks {tuple(flow.time_kinks)} without a time dimension")
     fhw = (len(sources), *ldi.depth.shape[1:])
     k, n_d = flow.n_pilots, flow.domain.n_d
     expect = {"root": (*fhw, 3), "weights": (*fhw, k, 3), "valid": fhw, "pilots": (k, n_d)}
@@ -209,6 +207,7 @@ def _stage(ldi: Ldi, flow: FlowModel, scene_rel: str, precision: str, side_cars,
         "minwarp:flow:kernel": flow.kernel,
         "minwarp:flow:kernelScale": float(flow.kernel_scale),
         "minwarp:flow:polyDegree": int(flow.poly_degree),
+        "minwarp:flow:timeKinks": Vt.DoubleArray([float(k) for k in flow.time_kinks]),
         "minwarp:flow:pilotCount": flow.n_pilots,
         "minwarp:flow:pilots": Vt.DoubleArray.FromNumpy(np.ascontiguousarray(flow.pilots, np.float64).ravel()),
         "minwarp:flow:conditionNumber": float(flow.condition_number),
@@ -432,6 +431,7 @@ def _read_flow_model(path, plan, model, meta, hw) -> FlowModel:
         condition_number=float(_req(model, "minwarp:flow:conditionNumber", path)),
         kernel=str(_req(model, "minwarp:flow:kernel", path)),
         layer_sources=tuple(sources),
+        time_kinks=tuple(float(k) for k in _req(model, "minwarp:flow:timeKinks", path)),
     )
 
 
@@ -453,6 +453,7 @@ _PLAN_KEYS = {"schema_version": ("minwarp:schemaVersion", int), "contents": ("mi
               "time_code": ("minwarp:timeCode", float)}
 _FLOW_KEYS = {"n_pilots": ("minwarp:flow:pilotCount", int), "kernel": ("minwarp:flow:kernel", str),
               "kernel_scale": ("minwarp:flow:kernelScale", float), "poly_degree": ("minwarp:flow:polyDegree", int),
+              "time_kinks": ("minwarp:flow:timeKinks", lambda v: [float(k) for k in v]),
               "condition_number": ("minwarp:flow:conditionNumber", float), "precision": ("minwarp:flow:precision", str)}
 
 

@@ -99,6 +99,105 @@ def cmd_reference(args) -> int:
     return 0
 
 
+def cmd_flow(args) -> int:
+    """Root LDI + distribution-flow model (pilots, RBF), written as a plan layer with EXR side-cars."""
+    from flowschema import usd_io
+    from planner.domain import build_domain
+    from planner.effects import resolve_effects
+    from planner.flow.compose import FlowContext
+    from planner.flowmodel import build_flow_model
+    from planner.ldi import render_ldi
+    from tools.shot import Shot
+
+    out = _output_path(args.output, (".usdc", ".usda", ".usd", ".usdz"))
+    if args.pilots < 1:
+        raise MinwarpError(f"--pilots {args.pilots}: must be >= 1")
+    width, height = args.res
+    t0 = time.perf_counter()
+    shot = Shot.open(args.scene, args.camera, args.frame, args.fstop, args.focus_distance)
+    _print_warnings(shot.scene.warnings)
+    effects = resolve_effects(shot, shot.camera, shot.frame, args.effects, args.shading)
+    domain = build_domain(effects, args.views)
+    for name, reason in domain.skipped:
+        print(f"minwarp: {name} skipped: {reason}", file=sys.stderr)
+    snap = shot.snapshot(effects.root_time)
+    t1 = time.perf_counter()
+    ldi = render_ldi(snap, width, height, args.layers, args.shading, shot.frame, str(args.scene), seed=args.seed)
+    t2 = time.perf_counter()
+    baseline = args.baseline if args.baseline is not None else default_baseline(ldi.camera)
+    ctx = FlowContext(shot, effects.shutter, baseline=(baseline, baseline))
+    shadow_layers = _shadow_layers(ldi) if effects.shadows else []
+    build = build_flow_model(ldi, domain, ctx, args.pilots, shadow_layers=shadow_layers)
+    t3 = time.perf_counter()
+    usd_io.write_flow(out, ldi, build.model, args.scene, precision=args.precision)
+    t4 = time.perf_counter()
+    model = build.model
+    print(
+        f"wrote {out}: domain [{', '.join(domain.names) or 'none'}], {model.n_pilots} pilots, "
+        f"{ldi.layer_count} LDI layers + {len(shadow_layers)} shadow layers, cond {model.condition_number:.2e} "
+        f"(a = {model.kernel_scale:g}) | load {t1 - t0:.2f} s, LDI {t2 - t1:.2f} s, flow {t3 - t2:.2f} s, "
+        f"write {t4 - t3:.2f} s"
+    )
+    return 0
+
+
+def cmd_info(args) -> int:
+    """What a minwarp file holds (plan / flow layer, or LDI EXR), as text or JSON."""
+    import json
+
+    data = describe_file(args.file)
+    if args.json:
+        print(json.dumps(data, indent=2, sort_keys=True))
+        return 0
+    for key in sorted(data):
+        value = data[key]
+        if isinstance(value, list) and value and isinstance(value[0], dict):
+            print(f"{key}:")
+            for item in value:
+                print("  - " + ", ".join(f"{k}={v}" for k, v in item.items()))
+        else:
+            print(f"{key}: {value}")
+    return 0
+
+
+def describe_file(path: Path) -> dict:
+    """JSON-ready description of a plan/flow layer (.usd*) or an LDI (.exr)."""
+    if not path.exists():
+        raise MinwarpError(f"{path}: no such file")
+    if path.suffix.lower() == ".exr":
+        from flowschema.ldi import Ldi
+
+        ldi = Ldi.read_exr(path)
+        return {
+            "file": str(path),
+            "kind": "ldi",
+            "resolution": [ldi.width, ldi.height],
+            "ldi_layers": ldi.layer_count,
+            "coverage": [float(c) for c in ldi.coverage.reshape(ldi.layer_count, -1).mean(axis=1)],
+            "lights": [{"path": p, "kind": k} for p, k in zip(ldi.light_paths, ldi.light_kinds)],
+            "time_code": ldi.time,
+            "frame": ldi.frame,
+            "camera": ldi.camera.prim_path,
+            "shading": ldi.shading,
+            "scene": ldi.scene_path,
+        }
+    from flowschema import usd_io
+
+    return usd_io.info(path)
+
+
+def default_baseline(camera) -> float:
+    """Stereo / light-field baseline in scene units: 1/30 of the focus distance (the stereographers'
+    1/30 rule), or of 100 scene units when the camera has no focus distance."""
+    return (camera.focus_distance if camera.focus_distance > 0.0 else 100.0) / 30.0
+
+
+def _shadow_layers(ldi):
+    from planner.flow.shadow import shadow_layers_needed
+
+    return shadow_layers_needed(ldi)
+
+
 # -- argument parsing ----------------------------------------------------------------------------
 
 
@@ -114,12 +213,26 @@ def _parser() -> argparse.ArgumentParser:
     ref = sub.add_parser("reference", help="distribution ray tracing: the ground truth")
     _shot_args(ref)
     ref.add_argument("--spp", type=int, default=64, help="samples per pixel (default 64)")
-    ref.add_argument("--effects", default="auto", help="auto | none | comma list of dof, mb, shadows")
-    ref.add_argument("--fstop", type=float, default=None, help="override the camera's fStop (0 = pinhole)")
-    ref.add_argument(
-        "--focus-distance", type=float, default=None, help="override the camera's focusDistance (scene units)"
-    )
+    _effect_args(ref)
     ref.set_defaults(func=cmd_reference)
+
+    flow = sub.add_parser("flow", help="root LDI + distribution-flow model as a plan layer (.usdc)")
+    _shot_args(flow)
+    _effect_args(flow)
+    flow.add_argument("--layers", type=_positive_int, default=4, help="most LDI layers (default 4)")
+    flow.add_argument("--pilots", type=int, default=12, help="pilot samples K besides s = 0 (default 12)")
+    flow.add_argument("--views", choices=("none", "stereo", "lightfield"), default="none",
+                      help="view dimensions for stereo / light-field outputs (default none)")
+    flow.add_argument("--baseline", type=float, default=None,
+                      help="view baseline in scene units (default focusDistance / 30)")
+    flow.add_argument("--precision", choices=("half", "float"), default="half",
+                      help="EXR pixel type of the flow weights (default half)")
+    flow.set_defaults(func=cmd_flow)
+
+    info = sub.add_parser("info", help="what a minwarp file holds")
+    info.add_argument("file", type=Path, metavar="FILE", help="plan / flow layer (.usd*) or LDI (.exr)")
+    info.add_argument("--json", action="store_true", help="print JSON (stable keys for scripts)")
+    info.set_defaults(func=cmd_info)
     return p
 
 
@@ -131,6 +244,12 @@ def _shot_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--shading", choices=("lit", "albedo"), default="lit", help="lit (default) or albedo")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("-o", "--output", type=Path, required=True, metavar="PATH", help="output file")
+
+
+def _effect_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--effects", default="auto", help="auto | none | comma list of dof, mb, shadows, aberration")
+    p.add_argument("--fstop", type=float, default=None, help="override the camera's fStop (0 = pinhole)")
+    p.add_argument("--focus-distance", type=float, default=None, help="override the camera's focusDistance (scene units)")
 
 
 def _resolution(text: str) -> tuple[int, int]:

@@ -163,8 +163,6 @@ def test_evaluate_at_root_sample_of_read_back_model_is_its_root(tmp_path, precis
     np.testing.assert_allclose(flow2.evaluate(np.zeros(N_D)), flow2.root, rtol=0, atol=1e-9)
 
 
-@pytest.mark.xfail(strict=False, reason="flowschema/flow.py: CardinalBasis.coefficients(0) is the unit vector only "
-                                        "to ~1e-13 (QR solve), so float64 evaluate(0) misses root by ~1e-11 px")
 def test_evaluate_at_root_sample_is_exact_in_float64(tmp_path):
     _, flow2, _ = usd_io.read_flow(write_sample(tmp_path, "float", sources=MIXED)[0])
     np.testing.assert_array_equal(flow2.evaluate(np.zeros(N_D)), flow2.root.astype(np.float64))
@@ -211,14 +209,22 @@ def test_layer_sources_must_match_the_flow_layers(tmp_path):
     assert sorted(os.listdir(tmp_path)) == ["shot.usda"]
 
 
-def test_model_with_time_kinks_is_refused_not_truncated(tmp_path):
+def test_time_kinks_round_trip_and_need_a_time_dimension(tmp_path):
     scene = tmp_path / "shot.usda"
     scene.write_text("#usda 1.0\n")
     flow = make_flow()
-    flow.time_kinks = (0.25,)
-    with pytest.raises(MinwarpError, match=r"FlowModel.time_kinks \(0.25,\): hinge terms are not part"):
-        usd_io.write_flow(tmp_path / "flow.usdc", make_ldi(), flow, scene)
-    assert sorted(os.listdir(tmp_path)) == ["shot.usda"]
+    flow.time_kinks = (0.25, -0.5)
+    path = usd_io.write_flow(tmp_path / "flow.usdc", make_ldi(), flow, scene, precision="float")
+    _, back, _ = usd_io.read_flow(path)
+    assert back.time_kinks == (0.25, -0.5)
+    assert usd_io.info(path)["time_kinks"] == [0.25, -0.5]
+    s = np.full(N_D, 0.3)
+    np.testing.assert_allclose(back.evaluate(s), flow.evaluate(s), rtol=0, atol=1e-9)
+    flat = make_flow()
+    flat.domain = SampleDomain(("lens_u", "lens_v", "light_u"))
+    flat.time_kinks = (0.1,)
+    with pytest.raises(MinwarpError, match="without a time dimension"):
+        usd_io.write_flow(tmp_path / "other.usdc", make_ldi(), flat, scene)
 
 
 def test_hand_corrupted_layer_sources_are_refused_on_read(tmp_path):
@@ -315,7 +321,7 @@ print(json.dumps(out))
     r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=60)
     assert r.returncode == 0, r.stderr + r.stdout
     out = json.loads(r.stdout.strip().splitlines()[-1])
-    assert out["/MinwarpPlan"] > 40 and out["/MinwarpPlan/FlowModel"] == 9
+    assert out["/MinwarpPlan"] > 40 and out["/MinwarpPlan/FlowModel"] == 10
     assert out["pilots"] == flow.pilots.ravel().tolist()
 
 
