@@ -50,7 +50,7 @@ class Plan:
     tile_clusters: np.ndarray  # (n_tiles_y, n_tiles_x) int32: cluster per tile, -1 = skipped
     cluster_bounds: np.ndarray  # (k, n_d) float64: per-cluster inverse-flow bound b~ (k-means centre)
     cluster_updates: np.ndarray  # (n_s, k) uint8: cluster c updates at step i
-    aggregation: tuple[np.ndarray, np.ndarray, np.ndarray]  # CSR (indptr (n_s+1,), indices, values)
+    aggregation: tuple[np.ndarray, np.ndarray, np.ndarray]  # CSR: indptr (n_s+1,), indices, values (nnz,) or (nnz, 3) RGB
     outputs: tuple[OutputSpec, ...]
     seed: int = 0
     planning_seconds: dict[str, float] = field(default_factory=dict)
@@ -82,9 +82,9 @@ class Plan:
         return best
 
     def aggregation_dense(self) -> np.ndarray:
-        """(n_s, n_o) float64 dense A (for tests and small plans)."""
+        """(n_s, n_o) or (n_s, n_o, 3) float64 dense A (for tests and small plans)."""
         indptr, indices, values = self.aggregation
-        a = np.zeros((self.n_samples, self.n_outputs))
+        a = np.zeros((self.n_samples, self.n_outputs) + np.shape(values)[1:])
         for i in range(self.n_samples):
             a[i, indices[indptr[i] : indptr[i + 1]]] = values[indptr[i] : indptr[i + 1]]
         return a

@@ -57,6 +57,7 @@ from flowschema import exr_io
 from flowschema.domain import SampleDomain
 from flowschema.flow import FlowModel
 from flowschema.ldi import Ldi
+from flowschema.plan_io import plan_info, plan_values, read_plan_prim
 from usd_plugin import register as reg
 from usd_plugin.errors import MinwarpError
 from usd_plugin.validators import (FLOW_SIDE_CAR_FORMAT, asset_as_file, authored, flow_channel_names,
@@ -71,7 +72,12 @@ _LAYER_SUFFIXES = (".usdc", ".usda", ".usd")
 
 # --- writing ------------------------------------------------------------------------------------
 
-def write_flow(path, ldi: Ldi, flow: FlowModel, scene_path, precision: str = "half") -> Path:
+def write_plan(path, ldi: Ldi, flow: FlowModel, plan, scene_path, precision: str = "half") -> Path:
+    """:func:`write_flow` plus the :class:`flowschema.plan.Plan` on the same prim (``contents = plan``)."""
+    return write_flow(path, ldi, flow, scene_path, precision, plan=plan)
+
+
+def write_flow(path, ldi: Ldi, flow: FlowModel, scene_path, precision: str = "half", plan=None) -> Path:
     """Write ``ldi`` and ``flow`` as the plan layer ``path`` (.usdc/.usda/.usd/.usdz) with side-cars.
 
     ``scene_path`` is the USD scene the LDI was rendered from; it must exist and is recorded
@@ -91,8 +97,10 @@ def write_flow(path, ldi: Ldi, flow: FlowModel, scene_path, precision: str = "ha
     if precision == "half" and np.any(np.abs(flow.weights[np.isfinite(flow.weights)]) > HALF_MAX):
         raise MinwarpError(f"{path}: flow pilot offsets (FlowModel.weights) exceed the half range ({HALF_MAX}); "
                            f"write with precision='float'")
+    if plan is not None and plan.domain.names != flow.domain.names:
+        raise MinwarpError(f"{path}: the plan's domain {plan.domain.names} is not the flow's {flow.domain.names}")
     if path.suffix == ".usdz":
-        return _write_usdz(path, ldi, flow, scene.resolve(), precision)
+        return _write_usdz(path, ldi, flow, scene.resolve(), precision, plan)
     weights = flow.weights.astype(PRECISIONS[precision])
     out_dir = path.parent.resolve()
     scene_rel = _relative(scene.resolve(), out_dir)
@@ -104,7 +112,8 @@ def write_flow(path, ldi: Ldi, flow: FlowModel, scene_path, precision: str = "ha
     _commit(out_dir, [
         (ldi_name, ldi_rel.write_exr),
         (flow_name, lambda tmp: exr_io.write_parts(tmp, _flow_parts(flow, weights), flow_meta)),
-        (path.name, lambda tmp: _export(_stage(ldi, flow, scene_rel, precision, (ldi_name, flow_name)), tmp)),
+        (path.name, lambda tmp: _export(
+            _stage(ldi, flow, scene_rel, precision, (ldi_name, flow_name), plan_values(plan) if plan else None), tmp)),
     ])
     _forget_cached(path)
     return path
@@ -261,13 +270,13 @@ def _forget_cached(path: Path) -> None:
         layer.Reload(force=True)
 
 
-def _write_usdz(path: Path, ldi, flow, scene: Path, precision) -> Path:
+def _write_usdz(path: Path, ldi, flow, scene: Path, precision, plan=None) -> Path:
     """write_flow into a temporary directory beside ``path``, then pack it into ``path``."""
     path.parent.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix=f".{path.stem}.tmp-", dir=path.parent))
     try:
         layer = work / (path.stem + ".usdc")
-        write_flow(layer, ldi, flow, scene, precision)
+        write_flow(layer, ldi, flow, scene, precision, plan=plan)
         return package_usdz(layer, path)
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -374,6 +383,15 @@ def read_flow(path) -> tuple[Ldi, FlowModel, dict]:
     return ldi, flow, meta
 
 
+def read_plan(path):
+    """Read a layer written by :func:`write_plan`: ``(ldi, flow, plan, meta)``."""
+    ldi, flow, meta = read_flow(path)
+    stage, prim, _model = _open_plan(path)  # keep the stage alive while reading the prim
+    plan = read_plan_prim(prim, flow.domain, tuple(meta["resolution"]), str(path))
+    del stage
+    return ldi, flow, plan, meta
+
+
 def _read_side_car(resolved: str, read):
     """``read(local_path)`` on a side-car, messages naming the resolved asset instead of a temp copy."""
     with asset_as_file(resolved) as local:
@@ -477,4 +495,7 @@ def _info(path, plan, model) -> dict:
         out["ldi_layers"].append({"name": name, "file": r(plan, pre + "file").path, "part": str(r(plan, pre + "part")),
                                   "coverage": float(r(plan, pre + "coverage")),
                                   "depth_range": [float(v) for v in r(plan, pre + "depthRange")]})
+    if out["contents"] == "plan":
+        p = read_plan_prim(plan, _domain(plan, path), tuple(out["resolution"]), str(path))
+        out.update(plan_info(p, os.path.getsize(path) if os.path.isfile(path) else None))
     return out

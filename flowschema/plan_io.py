@@ -1,0 +1,148 @@
+"""The plan part of the ``MinwarpPlan_1`` prim: :class:`Plan` ↔ ``minwarp:plan:*`` attributes.
+
+The layout (every value authored, so stock USD reads it without the plugin):
+
+- ``minwarp:plan:samples`` double[] n_s x n_d row-major, samples in traversal order (0 = root);
+- ``minwarp:plan:treeParent`` / ``treeChild`` int[] n_s - 1 edges, step i = edge (parent[i], i);
+  separate ``int[]`` arrays because usdc compresses them and not ``int2[]``;
+  ``minwarp:plan:order`` int[] is the identity (the samples are stored in traversal order);
+- ``minwarp:plan:stackPops`` / ``stackPushes`` int[] n_s (see :mod:`flowschema.plan`);
+- ``minwarp:plan:tileClusters`` int[] n_ty x n_tx row-major (-1 = skipped);
+  ``clusterBounds`` double[] k x n_d; ``clusterUpdates`` int[] n_s x k (0/1);
+- ``minwarp:plan:aggregation:*`` CSR over samples; ``values`` has nnz or 3 nnz entries (RGB
+  weights when the domain has a wavelength dimension);
+- ``minwarp:outputs:names/kinds/params`` (params as JSON), ``minwarp:plan:stages/stageSeconds``.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from flowschema.domain import SampleDomain
+from flowschema.plan import OutputSpec, Plan
+from usd_plugin.errors import MinwarpError
+
+
+def plan_values(plan: Plan) -> dict:
+    """The ``minwarp:plan:*`` / ``minwarp:outputs:*`` attribute values of ``plan``."""
+    from pxr import Vt
+
+    n_s = plan.n_samples
+    indptr, indices, values = plan.aggregation
+    ints = lambda a: Vt.IntArray.FromNumpy(np.ascontiguousarray(a, np.int32).ravel())  # noqa: E731
+    doubles = lambda a: Vt.DoubleArray.FromNumpy(np.ascontiguousarray(a, np.float64).ravel())  # noqa: E731
+    stages = sorted(plan.planning_seconds)
+    return {
+        "minwarp:contents": "plan",
+        "minwarp:plan:p": float(plan.p),
+        "minwarp:plan:b": doubles(plan.b),
+        "minwarp:plan:seed": int(plan.seed),
+        "minwarp:plan:sampleCount": n_s,
+        "minwarp:plan:samples": doubles(plan.samples),
+        "minwarp:plan:treeParent": ints(plan.parent[1:]),
+        "minwarp:plan:treeChild": ints(np.arange(1, n_s)),
+        "minwarp:plan:order": ints(np.arange(n_s)),
+        "minwarp:plan:stackPops": ints(plan.stack_pops),
+        "minwarp:plan:stackPushes": ints(plan.stack_pushes),
+        "minwarp:plan:tileSize": int(plan.tile_size),
+        "minwarp:plan:clusterCount": int(plan.cluster_bounds.shape[0]),
+        "minwarp:plan:tileClusters": ints(plan.tile_clusters),
+        "minwarp:plan:clusterBounds": doubles(plan.cluster_bounds),
+        "minwarp:plan:clusterUpdates": ints(plan.cluster_updates),
+        "minwarp:plan:aggregation:indptr": ints(indptr),
+        "minwarp:plan:aggregation:indices": ints(indices),
+        "minwarp:plan:aggregation:values": doubles(values),
+        "minwarp:outputs:names": [o.name for o in plan.outputs],
+        "minwarp:outputs:kinds": [o.kind for o in plan.outputs],
+        "minwarp:outputs:params": [json.dumps(o.params, sort_keys=True) for o in plan.outputs],
+        "minwarp:plan:stages": stages,
+        "minwarp:plan:stageSeconds": doubles([plan.planning_seconds[s] for s in stages]),
+    }
+
+
+def read_plan_prim(prim, domain: SampleDomain, resolution: tuple[int, int], where: str) -> Plan:
+    """The :class:`Plan` stored on a plan prim; MinwarpError naming ``where`` and the attribute."""
+
+    def get(name, dtype=None):
+        attr = prim.GetAttribute(name)
+        if not attr or not attr.HasAuthoredValue():
+            raise MinwarpError(f"{where}: {prim.GetPath()}.{name} is missing")
+        value = attr.Get()
+        return np.asarray(value, dtype) if dtype is not None else value
+
+    if get("minwarp:contents") != "plan":
+        raise MinwarpError(f"{where}: holds a flow model but no plan (minwarp:contents = 'flow'); run minwarp plan")
+    n_s, n_d = int(get("minwarp:plan:sampleCount")), domain.n_d
+    tile = int(get("minwarp:plan:tileSize"))
+    k = int(get("minwarp:plan:clusterCount"))
+    width, height = resolution
+    n_ty, n_tx = -(-height // max(tile, 1)), -(-width // max(tile, 1))
+    shapes = {
+        "minwarp:plan:samples": n_s * n_d,
+        "minwarp:plan:treeParent": max(n_s - 1, 0),
+        "minwarp:plan:stackPops": n_s,
+        "minwarp:plan:stackPushes": n_s,
+        "minwarp:plan:tileClusters": n_ty * n_tx,
+        "minwarp:plan:clusterBounds": k * n_d,
+        "minwarp:plan:clusterUpdates": n_s * k,
+        "minwarp:plan:aggregation:indptr": n_s + 1,
+    }
+    arrays = {}
+    for name, size in shapes.items():
+        a = get(name, np.float64 if name.endswith(("samples", "Bounds")) else np.int64)
+        if a.size != size:
+            raise MinwarpError(f"{where}: {prim.GetPath()}.{name} has {a.size} values, expected {size}")
+        arrays[name] = a
+    indices = get("minwarp:plan:aggregation:indices", np.int64)
+    values = get("minwarp:plan:aggregation:values", np.float64)
+    if values.size not in (indices.size, 3 * indices.size):
+        raise MinwarpError(f"{where}: {prim.GetPath()}.minwarp:plan:aggregation:values has {values.size} values "
+                           f"for {indices.size} indices")
+    names, kinds = list(get("minwarp:outputs:names")), list(get("minwarp:outputs:kinds"))
+    params = [json.loads(p) for p in get("minwarp:outputs:params")]
+    stages = list(get("minwarp:plan:stages"))
+    seconds = get("minwarp:plan:stageSeconds", np.float64)
+    parent = np.concatenate([[-1], arrays["minwarp:plan:treeParent"]]).astype(np.int32)
+    return Plan(
+        domain=domain,
+        p=float(get("minwarp:plan:p")),
+        b=get("minwarp:plan:b", np.float64),
+        samples=arrays["minwarp:plan:samples"].reshape(n_s, n_d),
+        parent=parent,
+        stack_pops=arrays["minwarp:plan:stackPops"].astype(np.int32),
+        stack_pushes=arrays["minwarp:plan:stackPushes"].astype(np.uint8),
+        tile_size=tile,
+        tile_clusters=arrays["minwarp:plan:tileClusters"].reshape(n_ty, n_tx).astype(np.int32),
+        cluster_bounds=arrays["minwarp:plan:clusterBounds"].reshape(k, n_d),
+        cluster_updates=arrays["minwarp:plan:clusterUpdates"].reshape(n_s, k).astype(np.uint8),
+        aggregation=(
+            arrays["minwarp:plan:aggregation:indptr"].astype(np.int64),
+            indices,
+            values.reshape(indices.size, -1) if values.size == 3 * indices.size and indices.size else values,
+        ),
+        outputs=tuple(OutputSpec(n, kd, pr) for n, kd, pr in zip(names, kinds, params)),
+        seed=int(get("minwarp:plan:seed")),
+        planning_seconds=dict(zip(stages, seconds.tolist())),
+    )
+
+
+def plan_info(plan: Plan, file_bytes: int | None = None) -> dict:
+    """The plan keys of ``minwarp info --json``."""
+    return {
+        "p": plan.p,
+        "b": [float(v) for v in plan.b],
+        "n_samples": plan.n_samples,
+        "tree_depth": plan.tree_depth,
+        "max_stack_depth": plan.max_stack_depth,
+        "tiles": {
+            "size": plan.tile_size,
+            "count": int(plan.tile_clusters.size),
+            "skipped_fraction": plan.skipped_tile_fraction,
+        },
+        "clusters": int(plan.cluster_bounds.shape[0]),
+        "outputs": [{"name": o.name, "kind": o.kind} for o in plan.outputs],
+        "planning_seconds": dict(plan.planning_seconds),
+        **({"file_bytes": file_bytes} if file_bytes is not None else {}),
+    }
