@@ -56,6 +56,13 @@ class RayScene:
             mesh_construction.TriangleMesh(self._scene, vertices, indices)
             self._geom_to_item.append(index)
         self._geom_to_item_arr = np.asarray(self._geom_to_item + [-1], np.int32)
+        # all triangles' float64 corners in one table, so a hit's triangle is one gather
+        counts = [m.triangle_count for m in snapshot.meshes]
+        self._tri_offset = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64) if counts else np.zeros(0, np.int64)
+        self._tri = (
+            np.concatenate([m.points[m.triangles] for m in snapshot.meshes if m.triangle_count])
+            if sum(counts) else np.zeros((0, 3, 3))
+        )
         lo, hi = snapshot.bounds()
         #: scene extent in scene units; sets the absolute part of ray offsets
         self.extent = float(np.max(hi - lo)) if np.all(np.isfinite(hi - lo)) else 1.0
@@ -158,12 +165,7 @@ class RayScene:
 
     def triangle_points(self, item: np.ndarray, prim: np.ndarray) -> np.ndarray:
         """(n, 3, 3) float64 corners of the given triangles."""
-        out = np.empty((item.shape[0], 3, 3))
-        for i in np.unique(item):
-            sel = item == i
-            m = self.snapshot.meshes[i]
-            out[sel] = m.points[m.triangles[prim[sel]]]
-        return out
+        return self._tri[self._tri_offset[item] + prim]
 
     def refine(self, origins, directions, item, prim):
         """Float64 Möller–Trumbore on the hit triangles: (t (n,), bary (n, 2))."""
