@@ -68,16 +68,19 @@ def _pull(v: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _upsample(coarse: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """Bilinear up-sampling of (hc, wc, C) to (h, w, C), pixel centres aligned, edges clamped."""
+    """Bilinear 2x up-sampling of (hc, wc, C) to (h, w, C) with h <= 2 hc, w <= 2 wc.
+
+    Pixel centres aligned: fine pixel ``2j`` lies a quarter coarse pixel before coarse ``j``
+    (weights 3/4, 1/4 with ``j - 1``), fine ``2j + 1`` a quarter after (with ``j + 1``);
+    edges are clamped.
+    """
     out = coarse
     for axis, n in enumerate(shape):
-        nc = coarse.shape[axis]
-        c = np.clip((np.arange(n) + 0.5) / 2.0 - 0.5, 0.0, nc - 1)
-        i0 = np.floor(c).astype(np.int64)
-        i1 = np.minimum(i0 + 1, nc - 1)
-        f = c - i0
-        shape_f = [1, 1, 1]
-        shape_f[axis] = n
-        f = f.reshape(shape_f)
-        out = np.take(out, i0, axis=axis) * (1.0 - f) + np.take(out, i1, axis=axis) * f
+        c = np.moveaxis(out, axis, 0)
+        prev = np.concatenate([c[:1], c[:-1]])
+        nxt = np.concatenate([c[1:], c[-1:]])
+        fine = np.empty((2 * c.shape[0],) + c.shape[1:])
+        fine[0::2] = 0.75 * c + 0.25 * prev
+        fine[1::2] = 0.75 * c + 0.25 * nxt
+        out = np.moveaxis(fine[:n], 0, axis)
     return out

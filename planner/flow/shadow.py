@@ -19,19 +19,24 @@ object motion → shadow → camera → aberration):
    unshadowed irradiance > 0: attached shadows of back faces are not cast shadows) and have
    normals within 60 degrees of each other (one locally planar receiver, not a crease).
 2. *Occluder* of each silhouette pixel: the first surface seen *from the light centre* along
-   the shadow ray towards the receiver point ``r`` (the shadow-map convention). Near a
-   silhouette edge the ray from the receiver side first grazes the face *below* the edge
-   (a box's side face, hit a pixel's footprint times ``(H - h)^2 / (H w)`` under its top edge),
-   which mis-states the occluder's height; seen from the light the hit lies on the lit face
-   next to the edge. The hit keeps (object, triangle, barycentrics), so ``o'`` is re-evaluated
-   at time t like any surface point (§4.2.1). ``o`` lies exactly on the line ``l r``, so at
-   the root ``x' = r``.
+   the shadow ray towards the receiver point ``r`` (the shadow-map convention), not the first
+   hit seen from ``r``. Near a silhouette edge the ray from the receiver side first grazes the
+   face *beyond* the edge (a box's side face, some way under its top edge: the farther the
+   pixel lies inside the shadow, the lower), which mis-states the occluder's height; seen from
+   the light the hit lies on the lit face next to the edge, at the edge's height. (On the
+   hand-made box of the tests the receiver-side hit misses the similar-triangle shift by
+   0.14 px, the light-side one by 1e-14 px.) The hit keeps (object, triangle, barycentrics),
+   so ``o'`` is re-evaluated at time t like any surface point (§4.2.1). ``o`` lies exactly on
+   the line ``l r``, so at the root ``x' = r``.
 3. At each sample: ``r'`` and ``n'`` on the receiver's triangle at time t, ``o'`` likewise, the
    light point ``l'`` from :func:`planner.lights.sample_light` at ``(light_u, light_v)`` on the
    light of the snapshot at time t (a moving light moves its shadow); ``x'`` by the formula.
 4. *Densify* the world-space displacement ``D = x' - r'`` (scene units) from the silhouette
-   pixels over the whole layer with pull-push; a layer without silhouettes gets ``D = 0``
-   (its shadows do not move relative to the surface).
+   pixels over the layer with pull-push, each receiver object on its own (:func:`densify`: a
+   shadow's displacement belongs to the surface it falls on; one pull-push over the whole
+   layer would slide a cube's pixels with the floor's shadows and fold the warped image at
+   its outline). A layer, or an object, without silhouettes gets ``D = 0``: its shadows do not
+   move relative to the surface.
 5. *Camera* (§4.2.4, §4.2.5): project ``r'(t) + D`` with the camera at the sample's time,
    lens and view, then aberrate, exactly as :func:`planner.flow.compose.exact_flow` projects
    ``r'(t)``. So the shadow flow is the receiver's geometric flow plus the shadow's
@@ -42,6 +47,14 @@ object motion → shadow → camera → aberration):
 6. *Root exact*: the result is ``root + F(s) - F(0)`` with ``F`` the projection of steps 3-5;
    at s = 0 it is the root (pixel centres and the layer's float32 depth) bit for bit, and
    elsewhere differs from ``F(s)`` by the float32 rounding of the LDI (~1e-5 px).
+
+Limits (the paper's assumption: the visibility graph deforms but does not change): when a face
+next to a silhouette edge turns towards or away from the light sample, the shadow outline
+jumps to another edge and ``x'`` follows the old one. On Bouncing Cubes at 128 x 128, over
+six samples at the light's corners and edges, the moved boundary is 0.19 px off on average
+(95 % within 1.0 px, worst 1.6 px, all at such events), against 1.1 px for not moving the
+shadow (tests/planner/test_shadow_flow.py). Attached
+shadows (back faces, irradiance 0) are not moved: they belong to irradiance, not visibility.
 
 Units: world space in scene units, screen in pixels (x right, y down), depth ``-z_camera`` in
 scene units; float64. Pixels empty on the layer are NaN.
@@ -94,7 +107,8 @@ def shadow_flow(
     if not 0 <= light_index < len(ldi.light_paths):
         raise ValueError(f"shadow_flow: light {light_index} not in the LDI's {len(ldi.light_paths)} lights")
     if ldi.light_kinds[light_index] not in SHADOW_KINDS:
-        raise ValueError(f"shadow_flow: {ldi.light_paths[light_index]} is a {ldi.light_kinds[light_index]} light; no shadow flow")
+        path, kind = ldi.light_paths[light_index], ldi.light_kinds[light_index]
+        raise ValueError(f"shadow_flow: {path} is a {kind} light; it casts no shadow to flow")
     samples = np.atleast_2d(np.asarray(samples, np.float64))
     h, w = ldi.height, ldi.width
     valid = ldi.coverage[layer].reshape(-1)
@@ -117,23 +131,19 @@ def shadow_flow(
     object_map = ldi.object_id[layer]
 
     def project_sample(v: dict) -> np.ndarray:
+        """(n_valid, 3) screen position and depth of r'(t) + D at sample values v (steps 3-5)."""
         snap = snapshot_at(ctx.time_of(v["time"]))
         r_t = surface_points(snap, *receiver)
         if sil_in_pix.size:
-            disp = np.zeros((h * w, 3))
-            weight = np.zeros(h * w)
             sub = tuple(a[sil_in_pix] for a in receiver)
             x_t = shadow_points(snap, ldi.light_paths[light_index], v["light_u"], v["light_v"], occluder, sub)
+            disp = np.zeros((h * w, 3))
+            weight = np.zeros(h * w)
             ok = np.all(np.isfinite(x_t), axis=-1) & np.all(np.isfinite(r_t[sil_in_pix]), axis=-1)
             disp[pix[sil_in_pix[ok]]] = x_t[ok] - r_t[sil_in_pix[ok]]
             weight[pix[sil_in_pix[ok]]] = 1.0
             r_t = r_t + densify(disp.reshape(h, w, 3), weight.reshape(h, w), object_map).reshape(-1, 3)[pix]
-        cam = ThinLensCamera(snap.camera, w, h)
-        view = (0.5 * v["view_u"] * ctx.baseline[0], 0.5 * v["view_v"] * ctx.baseline[1])
-        screen = project(cam, r_t, v["lens_u"], v["lens_v"], view)
-        if v["wavelength"] != 0.0:
-            screen = aberrate(screen, w, h, v["wavelength"])
-        return screen
+        return _camera_flow(snap, r_t, v, ctx, w, h)
 
     f0 = project_sample(sample_values(domain, np.zeros(domain.n_d)))
     ys, xs = np.divmod(pix, w)
@@ -142,6 +152,16 @@ def shadow_flow(
     for i, s in enumerate(samples):
         out[i, pix] = root + (project_sample(sample_values(domain, s)) - f0)
     return out.reshape(samples.shape[0], h, w, 3), sil.reshape(h, w)
+
+
+def _camera_flow(snap: SceneSnapshot, world: np.ndarray, v: dict, ctx: FlowContext, w: int, h: int) -> np.ndarray:
+    """Camera, lens, view and aberration flow of world points (n, 3), as compose.exact_flow does."""
+    cam = ThinLensCamera(snap.camera, w, h)
+    view = (0.5 * v["view_u"] * ctx.baseline[0], 0.5 * v["view_v"] * ctx.baseline[1])
+    screen = project(cam, world, v["lens_u"], v["lens_v"], view)
+    if v["wavelength"] != 0.0:
+        screen = aberrate(screen, w, h, v["wavelength"])
+    return screen
 
 
 def densify(displacement: np.ndarray, weight: np.ndarray, object_map: np.ndarray) -> np.ndarray:
