@@ -87,39 +87,44 @@ class ThinLensCamera:
         y_ndc = (fy - s.vertical_aperture_offset) / (0.5 * self.vertical_aperture)
         return (x_ndc + 1.0) * 0.5 * self.width, (1.0 - y_ndc) * 0.5 * self.height
 
-    def lens_point(self, lens_u, lens_v) -> np.ndarray:
-        """Lens samples (points of the unit disk) → points on the aperture, camera space, (..., 3) float64."""
+    def lens_point(self, lens_u, lens_v, view_offset=(0.0, 0.0)) -> np.ndarray:
+        """Lens samples (points of the unit disk) → centres of projection, camera space, (..., 3) float64.
+
+        ``view_offset`` (scene units, camera X and Y) moves the centre of projection for a
+        stereo / light-field view; the zero-parallax plane stays at the focus distance (an
+        off-axis projection), so a view is the same maths as a lens point.
+        """
         dx = np.asarray(lens_u, np.float64)
         dy = np.asarray(lens_v, np.float64)
         dx, dy = np.broadcast_arrays(dx, dy)
         r = self.lens_radius
-        return np.stack([dx * r, dy * r, np.zeros_like(dx)], axis=-1)
+        return np.stack([dx * r + view_offset[0], dy * r + view_offset[1], np.zeros_like(dx)], axis=-1)
 
-    def camera_rays(self, x, y, lens_u=0.0, lens_v=0.0) -> tuple[np.ndarray, np.ndarray]:
-        """Rays through screen positions (pixels) and lens samples, in camera space.
+    def camera_rays(self, x, y, lens_u=0.0, lens_v=0.0, view_offset=(0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+        """Rays through screen positions (pixels), lens samples and a view offset, in camera space.
 
         Returns origins and unit directions, (n, 3) float64 each.
         """
         fx, fy = self.film_from_screen(x, y)
         f = self.state.focal_length
         pinhole = np.stack([fx, fy, np.full_like(fx, -f)], axis=-1)
-        if self.lens_radius <= 0.0:
+        if self.lens_radius <= 0.0 and not any(view_offset):
             origin = np.zeros_like(pinhole)
             direction = pinhole
         else:
             focus = pinhole * (self.focus_distance / f)
-            origin = np.broadcast_to(self.lens_point(lens_u, lens_v), focus.shape)
+            origin = np.broadcast_to(self.lens_point(lens_u, lens_v, view_offset), focus.shape)
             direction = focus - origin
         direction = direction / np.linalg.norm(direction, axis=-1, keepdims=True)
         return np.ascontiguousarray(origin), direction
 
-    def world_rays(self, x, y, lens_u=0.0, lens_v=0.0, world_from_camera=None):
-        """:meth:`camera_rays` moved to world space by ``world_from_camera`` (default: the state's)."""
-        m = self.state.world_from_camera if world_from_camera is None else world_from_camera
-        o, d = self.camera_rays(x, y, lens_u, lens_v)
+    def world_rays(self, x, y, lens_u=0.0, lens_v=0.0, view_offset=(0.0, 0.0)):
+        """:meth:`camera_rays` moved to world space by the state's ``world_from_camera``."""
+        m = self.state.world_from_camera
+        o, d = self.camera_rays(x, y, lens_u, lens_v, view_offset)
         return o @ m[:3, :3].T + m[:3, 3], _normalize(d @ m[:3, :3].T)
 
-    def project(self, points_camera: np.ndarray, lens_u=0.0, lens_v=0.0) -> np.ndarray:
+    def project(self, points_camera: np.ndarray, lens_u=0.0, lens_v=0.0, view_offset=(0.0, 0.0)) -> np.ndarray:
         """Camera-space points → (screen x, screen y, depth), (..., 3) float64.
 
         The screen position is where the ray from the lens point through the 3D point crosses
@@ -129,12 +134,12 @@ class ThinLensCamera:
         p = np.asarray(points_camera, np.float64)
         depth = -p[..., 2]
         f = self.state.focal_length
-        if self.lens_radius <= 0.0:
+        if self.lens_radius <= 0.0 and not any(view_offset):
             with np.errstate(divide="ignore", invalid="ignore"):
                 fx = f * p[..., 0] / depth
                 fy = f * p[..., 1] / depth
         else:
-            lens = self.lens_point(lens_u, lens_v)
+            lens = self.lens_point(lens_u, lens_v, view_offset)
             d_f = self.focus_distance
             with np.errstate(divide="ignore", invalid="ignore"):
                 t = d_f / depth

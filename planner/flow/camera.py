@@ -23,19 +23,8 @@ def project(
 ) -> np.ndarray:
     """(n, 3) float64 (screen x, screen y in pixels, depth in scene units) of world points.
 
-    ``lens_u, lens_v`` are a point of the unit disk (see :mod:`planner.camera`).
-    ``view_offset`` is the centre of projection in camera XY, scene units (0 for the root view).
+    ``lens_u, lens_v`` are a point of the unit disk (see :mod:`planner.camera`); ``view_offset``
+    is the centre of projection in camera XY, scene units (0 for the root view).
     """
     m = camera.state.camera_from_world
-    pc = points_world @ m[:3, :3].T + m[:3, 3]
-    r = camera.lens_radius
-    lens = np.array([lens_u * r + view_offset[0], lens_v * r + view_offset[1], 0.0])
-    if not np.any(lens):
-        return camera.project(pc)
-    depth = -pc[:, 2]
-    d_f = camera.focus_distance
-    f = camera.state.focal_length
-    with np.errstate(divide="ignore", invalid="ignore"):
-        q = lens + (pc - lens) * (d_f / depth)[:, None]
-    sx, sy = camera.screen_from_film(f * q[:, 0] / d_f, f * q[:, 1] / d_f)
-    return np.stack([sx, sy, depth], axis=-1)
+    return camera.project(points_world @ m[:3, :3].T + m[:3, 3], lens_u, lens_v, view_offset)

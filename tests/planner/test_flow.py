@@ -1,4 +1,10 @@
-"""Exact distribution flow (object, camera, lens) against the ray tracer at random samples."""
+"""Exact distribution flow of every example shot against the ray tracer at random samples.
+
+The flow says where an LDI pixel's surface point lands at sample s. The reference renderer's
+camera at that sample (time, lens point, view offset, chromatic distortion) casts a ray
+through that screen position; where the point is not occluded, the ray must hit the very same
+point: the distance, in pixels at the point's depth, is the flow error (issue bound: 0.05 px).
+"""
 
 from __future__ import annotations
 
@@ -7,25 +13,28 @@ import pytest
 
 import examples
 from flowschema.domain import SampleDomain
-from planner.camera import ThinLensCamera
+from planner.camera import ThinLensCamera, concentric_disk
 from planner.effects import resolve_effects
-from planner.flow.camera import project
-from planner.flow.compose import FlowContext, exact_flow
+from planner.flow.aberration import undistort
+from planner.flow.compose import FlowContext, exact_flow, sample_values
+from planner.flow.object import surface_points
 from planner.ldi import render_ldi
 from planner.raytrace import RayScene
 from tools.shot import Shot
 
 RES = 64
-TOLERANCE_PX = 0.05  # the issue's bound (float64 flow)
+TOLERANCE_PX = 0.05
 
 
-@pytest.mark.parametrize("name", ["space_station", "dancing_dummies", "garden"])
-def test_flow_lands_where_the_ray_tracer_sees_the_same_surface(tmp_path, name):
+@pytest.mark.parametrize("name", sorted(examples.SHOTS))
+def test_flow_lands_where_the_ray_tracer_sees_the_same_point(tmp_path, name):
     shot = Shot.open(examples.SHOTS[name].author(tmp_path / f"{name}.usda"))
     effects = resolve_effects(shot, shot.camera, shot.frame, "auto", "albedo")
-    domain = SampleDomain(effects.dimensions)
+    dims = tuple(d for d in effects.dimensions if not d.startswith("light")) + ("wavelength", "view_u")
+    domain = SampleDomain(dims)
     ldi = render_ldi(shot.snapshot(effects.root_time), RES, RES, 2, "albedo", shot.frame)
-    ctx = FlowContext(shot, effects.shutter)
+    baseline = 0.05 * ldi.camera.focus_distance if ldi.camera.focus_distance > 0 else 5.0
+    ctx = FlowContext(shot, effects.shutter, baseline=(baseline, baseline))
     cov = ldi.coverage[0]
     # s = 0 is the root image: pixel centres and the LDI depth
     f0 = exact_flow(ldi, domain, np.zeros((1, domain.n_d)), ctx)[0, 0]
@@ -33,27 +42,31 @@ def test_flow_lands_where_the_ray_tracer_sees_the_same_surface(tmp_path, name):
     np.testing.assert_allclose(f0[..., 0][cov], xs[cov], atol=1e-4)
     np.testing.assert_allclose(f0[..., 1][cov], ys[cov], atol=1e-4)
     np.testing.assert_allclose(f0[..., 2][cov], ldi.depth[0][cov], rtol=1e-6)
-    samples = np.random.default_rng(7).uniform(-1, 1, (5, domain.n_d))
-    if "lens_u" in domain.names:  # lens samples are points of the unit disk
+    rng = np.random.default_rng(7)
+    samples = rng.uniform(-1, 1, (4, domain.n_d))
+    if "lens_u" in dims:  # lens samples are points of the unit disk
         i = domain.index("lens_u")
-        samples[:, i : i + 2] *= 0.7
+        samples[:, i], samples[:, i + 1] = concentric_disk(samples[:, i], samples[:, i + 1])
     flows = exact_flow(ldi, domain, samples, ctx)
-    checked = 0
+    checked, moved = 0, 0.0
     for s, flow in zip(samples, flows):
-        v = dict(zip(domain.names, s))
-        snap = shot.snapshot(ctx.time_of(v.get("time", 0.0)))
+        v = sample_values(domain, s)
+        snap = shot.snapshot(ctx.time_of(v["time"]))
         cam = ThinLensCamera(snap.camera, RES, RES)
-        lu, lv = v.get("lens_u", 0.0), v.get("lens_v", 0.0)
         target = flow[0][cov]
-        o, d = cam.world_rays(target[:, 0], target[:, 1], lu, lv)
+        moved = max(moved, float(np.abs(target[:, :2] - np.stack([xs[cov], ys[cov]], -1)).max()))
+        xy = undistort(target[:, :2], RES, RES, v["wavelength"])  # the ray leaves through here
+        view = (0.5 * v["view_u"] * baseline, 0.0)
+        o, d = cam.world_rays(xy[:, 0], xy[:, 1], v["lens_u"], v["lens_v"], view)
         rs = RayScene(snap)
         hits = rs.intersect(o, d)
         ids = np.array([snap.meshes[i].object_id if i >= 0 else -1 for i in hits.item])
         same = (ids == ldi.object_id[0][cov]) & (hits.prim == ldi.prim_id[0][cov])
-        pos, _ = rs.surface(hits, o, d)
-        # the ray through the predicted pixel hits the same triangle at the same barycentrics
-        back = project(cam, pos[same], lu, lv)
-        assert np.abs(back[:, :2] - target[same, :2]).max() < 1e-6
-        np.testing.assert_allclose(hits.bary[same], ldi.bary[0][cov][same], atol=TOLERANCE_PX / RES)
+        hit_points, _ = rs.surface(hits, o, d)
+        expected = surface_points(snap, ldi.object_id[0][cov], ldi.prim_id[0][cov], ldi.bary[0][cov])
+        footprint = target[:, 2] * cam.state.horizontal_aperture / cam.state.focal_length / RES
+        err_px = np.linalg.norm(hit_points - expected, axis=-1)[same] / footprint[same]
+        assert err_px.max() < TOLERANCE_PX, (name, s, err_px.max())
         checked += int(same.sum())
-    assert checked > 0.5 * 5 * cov.sum()  # most pixels stay visible at these samples
+    assert checked > 0.5 * len(samples) * cov.sum()  # most pixels stay visible at these samples
+    assert moved > 0.5  # the samples really move pixels
