@@ -39,15 +39,19 @@ def flow_layer_sources(ldi: Ldi, shadow_layers: list[tuple[int, int]]) -> tuple[
 
 
 def exact_layer_flow(ldi: Ldi, domain: SampleDomain, samples: np.ndarray, ctx: FlowContext, sources) -> np.ndarray:
-    """(n_s, F, H, W, 3) float64 exact flow of every flow layer at samples (n_s, n_d)."""
-    surface = exact_flow(ldi, domain, samples, ctx)
-    layers = [surface[:, k] for k in range(ldi.layer_count)]
-    for src in sources[ldi.layer_count :]:
-        from planner.flow.shadow import shadow_flow
+    """(n_s, F, H, W, 3) float64 exact flow of every flow layer (``sources``) at samples (n_s, n_d)."""
+    from planner.flow.shadow import shadow_flow
 
-        _, k, light = src.split(":")
-        flow, _ = shadow_flow(ldi, int(k), int(light), domain, samples, ctx)
-        layers.append(flow)
+    surface = None
+    layers = []
+    for src in sources:
+        kind, *idx = src.split(":")
+        if kind == "surface":
+            if surface is None:
+                surface = exact_flow(ldi, domain, samples, ctx)
+            layers.append(surface[:, int(idx[0])])
+        else:
+            layers.append(shadow_flow(ldi, int(idx[0]), int(idx[1]), domain, samples, ctx)[0])
     return np.stack(layers, axis=1)
 
 

@@ -6,11 +6,15 @@ the root sample the LDI is shaded with. Averaging the irradiance of point sample
 the parameter square gives the area light's irradiance:
 
 - rect: ``x = u w / 2, y = v h / 2`` on the local XY plane, emitting towards -Z;
-- disk: the concentric map of ``(u, v)`` times the radius, emitting towards -Z;
-- sphere: a disk of the sphere's radius facing the snapshot's bounds centre (a fixed
+- disk: the *elliptical grid map* of ``(u, v)`` (Fong 2015: ``x = u sqrt(1 - v^2/2)``,
+  ``y = v sqrt(1 - u^2/2)``) times the radius, emitting towards -Z. Unlike the concentric map
+  it is smooth, so the shadow flow stays smooth in (u, v) for the RBF model; it is not
+  area-preserving, so each sample carries the weight ``|J(u, v)| / (pi / 4)`` (mean 1 over the
+  square) that makes a uniform average over (u, v) a uniform average over the disk;
+- sphere: a disk (same map and weight) of the sphere's radius facing the snapshot's bounds centre (a fixed
   parametrisation shared by all pixels, so shadow flow has one light position per sample),
   emitting with the sphere's projected area ``pi r^2`` in every direction;
-- distant: a direction inside the cone of half-angle ``angle / 2`` around -Z;
+- distant: a direction inside the cone of half-angle ``angle / 2`` around -Z (same map and weight);
 - dome: constant radiance from the upper hemisphere of every surface point: its visibility is
   ambient occlusion, estimated with cosine-weighted rays (:func:`cosine_directions`).
 
@@ -43,6 +47,7 @@ class LightSample:
     normal: np.ndarray | None
     area: float
     radiance: np.ndarray  # (3,) float64
+    weight: np.ndarray | float = 1.0  # (n,) sampling weight of a disk-mapped sample (mean 1)
 
 
 def sample_light(light: Light, u, v, scene_centre: np.ndarray) -> LightSample:
@@ -52,13 +57,14 @@ def sample_light(light: Light, u, v, scene_centre: np.ndarray) -> LightSample:
     m = light.world_from_light
     axes = m[:3, :3]
     origin = m[:3, 3]
-    dx, dy = concentric_disk(u, v)
+    dx, dy = elliptical_disk(u, v)
+    weight = elliptical_weight(u, v)
     zero = np.zeros_like(dx)
     if light.kind == "distant":
         tan_half = np.tan(np.radians(light.angle) * 0.5)
         local = np.stack([dx * tan_half, dy * tan_half, np.ones_like(dx)], axis=-1)  # +Z: to light
         d = local @ axes.T
-        return LightSample(None, d / np.linalg.norm(d, axis=-1, keepdims=True), None, 1.0, light.radiance)
+        return LightSample(None, d / np.linalg.norm(d, axis=-1, keepdims=True), None, 1.0, light.radiance, weight)
     sx, sy = np.linalg.norm(axes[:, 0]), np.linalg.norm(axes[:, 1])
     if light.kind == "rect":
         local = np.stack([0.5 * u * light.width, 0.5 * v * light.height, zero], axis=-1)
@@ -67,7 +73,7 @@ def sample_light(light: Light, u, v, scene_centre: np.ndarray) -> LightSample:
     if light.kind == "disk":
         local = np.stack([dx * light.radius, dy * light.radius, zero], axis=-1)
         area = np.pi * light.radius**2 * sx * sy
-        return LightSample(origin + local @ axes.T, None, _unit(-axes[:, 2]), area, light.radiance)
+        return LightSample(origin + local @ axes.T, None, _unit(-axes[:, 2]), area, light.radiance, weight)
     if light.kind == "sphere":
         radius = light.radius * float(np.cbrt(abs(np.linalg.det(axes))))
         area = np.pi * radius**2 if radius > 0.0 else 1.0  # radius 0: intensity = radiance
@@ -77,7 +83,7 @@ def sample_light(light: Light, u, v, scene_centre: np.ndarray) -> LightSample:
         w = _unit(towards) if np.linalg.norm(towards) > 0.0 else np.array([0.0, 0.0, 1.0])
         a, b = _basis(w)
         p = origin + radius * (dx[:, None] * a + dy[:, None] * b)
-        return LightSample(p, None, None, area, light.radiance)
+        return LightSample(p, None, None, area, light.radiance, weight)
     raise ValueError(f"sample_light: {light.kind} lights have no light sample")
 
 
@@ -101,6 +107,24 @@ def irradiance(sample: LightSample, position: np.ndarray, normal: np.ndarray):
     cos_l = 1.0 if sample.normal is None else np.clip(-(to_light @ sample.normal), 0.0, None)
     e = sample.area * cos_s * cos_l / dist2
     return e[:, None] * radiance[None, :], to_light, dist
+
+
+def elliptical_disk(u, v) -> tuple[np.ndarray, np.ndarray]:
+    """Smooth map of the square [-1, 1]^2 onto the unit disk (Fong 2015, elliptical grid mapping)."""
+    u = np.asarray(u, np.float64)
+    v = np.asarray(v, np.float64)
+    return u * np.sqrt(1.0 - 0.5 * v * v), v * np.sqrt(1.0 - 0.5 * u * u)
+
+
+def elliptical_weight(u, v) -> np.ndarray:
+    """|Jacobian| of :func:`elliptical_disk` divided by its mean pi / 4: a uniform average over the
+    square of ``f(map(u, v)) * weight`` is the uniform average of f over the disk."""
+    u = np.asarray(u, np.float64)
+    v = np.asarray(v, np.float64)
+    a = np.sqrt(np.maximum(1.0 - 0.5 * v * v, 1e-300))
+    b = np.sqrt(np.maximum(1.0 - 0.5 * u * u, 1e-300))
+    det = a * b - (u * v) ** 2 / (4.0 * a * b)
+    return np.abs(det) / (np.pi / 4.0)
 
 
 def dome_irradiance(light: Light) -> np.ndarray:

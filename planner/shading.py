@@ -27,18 +27,21 @@ class Shading:
     """Shading channels of n surface points.
 
     albedo: (n, 3) linear RGB; irradiance: (n, n_lights, 3) unshadowed, per light;
-    visibility: (n, n_lights) in [0, 1].
+    visibility: (n, n_lights) in [0, 1]; weight: (n, n_lights) the light sample's sampling
+    weight (disk-mapped lights, :func:`planner.lights.elliptical_weight`; 1 for the root sample).
     """
 
     albedo: np.ndarray
     irradiance: np.ndarray
     visibility: np.ndarray
+    weight: np.ndarray | None = None
 
     def radiance(self, mode: str = "lit") -> np.ndarray:
         """(n, 3) float64 outgoing radiance (Lambert), or the albedo in mode ``albedo``."""
         if mode == "albedo":
             return np.asarray(self.albedo, np.float64)
-        e = np.einsum("nlc,nl->nc", self.irradiance, self.visibility)
+        vis = self.visibility if self.weight is None else self.visibility * self.weight
+        e = np.einsum("nlc,nl->nc", self.irradiance, vis)
         return self.albedo * e / np.pi
 
 
@@ -142,7 +145,8 @@ def shade(
     """Shade n surface points with ray-traced visibility.
 
     position, normal (outward), view_dir (camera → point): (n, 3) float64 world space.
-    light_uv: (n, 2) light samples in [-1, 1]^2 for area lights, None for their centres.
+    light_uv: (n, 2) light samples in [-1, 1]^2 for area lights, None for their centres (the
+    root sample: sampling weight 1).
     dome_xi: (n, k, 2) uniform [0, 1) numbers for k cosine-weighted dome rays per point, None
     for no dome visibility rays (visibility 1).
     """
@@ -152,6 +156,7 @@ def shade(
     centre = 0.5 * np.add(*scene.snapshot.bounds())
     irr = np.zeros((n, len(lights), 3))
     vis = np.ones((n, len(lights)))
+    weight = np.ones((n, len(lights)))
     uv = np.zeros((n, 2)) if light_uv is None else light_uv
     for li, light in enumerate(lights):
         if light.kind == "dome":
@@ -162,6 +167,8 @@ def shade(
         sample = lightlib.sample_light(light, uv[:, 0], uv[:, 1], centre)
         e, to_light, dist = lightlib.irradiance(sample, position, facing)
         irr[:, li] = e
+        if light_uv is not None:
+            weight[:, li] = sample.weight
         lit = np.nonzero(np.any(e > 0.0, axis=-1))[0]
         vis[:, li] = 0.0
         if lit.size:
@@ -170,7 +177,7 @@ def shade(
             tmax = np.where(finite, d * (1.0 - 1e-6) - scene.ray_offset(np.where(finite, d, 0.0)), np.inf)
             blocked = scene.occluded(origin[lit], np.ascontiguousarray(to_light[lit]), tmax)
             vis[lit, li] = (~blocked).astype(np.float64)
-    return Shading(albedo, irr, vis)
+    return Shading(albedo, irr, vis, weight)
 
 
 def _dome_visibility(scene: RayScene, origin, facing, xi) -> np.ndarray:
