@@ -3,8 +3,9 @@
     python -m tools.bench_foundation [--res 1024x1024] [--spp 16] [--shots a,b] [--json PATH]
 
 For each example shot (authored into a temporary folder) and each shared-asset scene given
-with ``--assets``: scene load, root LDI render (primary + all-hit rays and shading; reported
-as layer-rays per second), and a ground-truth reference at ``--spp`` samples per pixel
+with ``--assets``: scene load, the LDI's all-hit ray casting alone (reported as rays per second:
+one per pixel and layer found, plus the final misses), the whole LDI render with shading (shadow
+rays, dome occlusion rays), and a ground-truth reference at ``--spp`` samples per pixel
 (reported as seconds and as samples per second). Each timing is the median of ``--repeat``
 runs. Prints a Markdown table and writes JSON.
 """
@@ -37,11 +38,19 @@ def bench_shot(path: Path, width: int, height: int, spp: int, repeat: int, layer
     from tools.reference import render_reference
     from tools.shot import Shot
 
+    from planner.camera import ThinLensCamera
+    from planner.raytrace import RayScene
+
     t_load, shot = _median_time(lambda: Shot.open(path), 1)
     effects = resolve_effects(shot, shot.camera, shot.frame, "auto", "lit")
     snap = shot.snapshot(effects.root_time)
-    t_ldi, ldi = _median_time(lambda: render_ldi(snap, width, height, layers, "lit", shot.frame), repeat)
-    layer_rays = int(ldi.coverage.sum()) + width * height
+    rs = RayScene(snap)
+    cam = ThinLensCamera(snap.camera, width, height)
+    origins, dirs = cam.world_rays(*cam.pixel_centres())
+    t_hits, hits = _median_time(lambda: rs.all_hits(origins, dirs, layers), repeat)
+    # rays cast: one per pixel per layer found, plus the final misses
+    cast = width * height + sum(int(h.hit.sum()) for h in hits)
+    t_ldi, ldi = _median_time(lambda: render_ldi(snap, width, height, layers, "lit", shot.frame, ray_scene=rs), repeat)
     t_ref, ref = _median_time(
         lambda: render_reference(shot, shot.camera, shot.frame, width, height, spp, effects, "lit", progress=_Quiet()),
         1,
@@ -55,7 +64,9 @@ def bench_shot(path: Path, width: int, height: int, spp: int, repeat: int, layer
         "load_s": t_load,
         "ldi_s": t_ldi,
         "ldi_layers": ldi.layer_count,
-        "ldi_layer_rays_per_s": layer_rays / t_ldi,
+        "all_hits_s": t_hits,
+        "ldi_rays_per_s": cast / t_hits,
+        "ldi_shading_s": t_ldi - t_hits,
         "reference_spp": spp,
         "reference_s": t_ref,
         "reference_samples_per_s": ref.rays / t_ref,
@@ -94,12 +105,13 @@ def main(argv=None) -> int:
     machine = {"cpu_count": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version()}
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps({"machine": machine, "rows": rows}, indent=2))
-    print(f"| scene | tris | effects | LDI s | layers | M layer-rays/s | ref s ({args.spp} spp) | ms / sample |")
-    print("|---|---|---|---|---|---|---|---|")
+    print(f"| scene | tris | lights | effects | layers | all-hit rays s | M LDI rays/s | LDI + shading s | "
+          f"ref s ({args.spp} spp) | ms / full-frame sample |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(
-            f"| {r['scene']} | {r['triangles']} | {r['effects']} | {r['ldi_s']:.2f} | {r['ldi_layers']} | "
-            f"{r['ldi_layer_rays_per_s'] / 1e6:.2f} | {r['reference_s']:.1f} | "
+            f"| {r['scene']} | {r['triangles']} | {r['lights']} | {r['effects']} | {r['ldi_layers']} | "
+            f"{r['all_hits_s']:.2f} | {r['ldi_rays_per_s'] / 1e6:.2f} | {r['ldi_s']:.2f} | {r['reference_s']:.1f} | "
             f"{r['reference_ms_per_full_frame_sample']:.0f} |"
         )
     print(f"machine: {machine}; json: {args.json}")
