@@ -424,7 +424,8 @@ class Traversal:
     ``samples`` (n_s, n_d) float64 (row 0 the root ``s = 0``), ``parent`` (n_s,) int32
     (``parent[0] = -1``, ``parent[i] < i``), ``stack_pops`` (n_s,) int32, ``stack_pushes``
     (n_s,) uint8; ``n_connection`` samples were added by connection sampling; ``seconds`` per
-    stage (``graph``, ``tree``, ``connection``, ``linearize``, ``stack``).
+    stage (``graph``, ``tree``, ``connection``, ``linearize``, ``stack``); ``grid_index``
+    (n_s,) int64: the row of each sample in the input samples, -1 for connection samples.
     """
 
     samples: np.ndarray
@@ -435,6 +436,7 @@ class Traversal:
     tree_depth: int
     n_connection: int
     seconds: dict[str, float] = field(default_factory=dict)
+    grid_index: np.ndarray | None = None
 
 
 def build_traversal(samples: np.ndarray, b: np.ndarray, seed: int = 0, farthest_first: bool = False,
@@ -472,8 +474,9 @@ def build_traversal(samples: np.ndarray, b: np.ndarray, seed: int = 0, farthest_
     seconds["linearize"], t = time.perf_counter() - t, time.perf_counter()
     pops, pushes, max_depth = stack_ops(np.arange(len(parent)), parent)
     seconds["stack"] = time.perf_counter() - t
+    grid_index = np.where(order < len(samples), order, -1)
     return Traversal(all_samples, parent.astype(np.int32), pops.astype(np.int32), pushes, max_depth,
-                     int(tree_depths(parent).max(initial=0)), len(all_samples) - len(samples), seconds)
+                     int(tree_depths(parent).max(initial=0)), len(all_samples) - len(samples), seconds, grid_index)
 
 
 # --- helpers -------------------------------------------------------------------------------------

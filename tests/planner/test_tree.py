@@ -74,8 +74,9 @@ def test_traversal_properties(case, seed, farthest_first, radius):
     assert np.all(tr.samples[0] == 0.0) and tr.parent[0] == -1
     assert np.all(tr.parent[1:] >= 0) and np.all(tr.parent[1:] < np.arange(1, n))
     assert n == len(samples) + tr.n_connection
-    original = {tuple(row) for row in samples}
-    assert original <= {tuple(row) for row in tr.samples}
+    grid = tr.grid_index >= 0  # every input sample once, connection samples marked -1
+    assert np.array_equal(np.sort(tr.grid_index[grid]), np.arange(len(samples)))
+    assert np.array_equal(tr.samples[grid], samples[tr.grid_index[grid]])
     # the stack gives every step its parent; its depth is what the replay holds
     assert replay_stack(tr.stack_pops, tr.stack_pushes, tr.parent)
     assert tr.max_stack_depth == _simulated_max_depth(tr.stack_pops, tr.stack_pushes)
