@@ -1,0 +1,661 @@
+"""The CPU executor: replays a minimal-warp plan with numba parallel loops (paper §5.3, §5.4).
+
+Per step i >= 1 (sample ``s_i`` from its parent on the traversal stack):
+
+1. **Request** (§5.3.1): the forward flow ``f(0, s_i)`` of every flow layer, float32 like the
+   GPU (``root + sum_k c_k(s_i) weights[..., k, :]``, summed in pilot order), then per source
+   pixel the 2x2 Jacobian from differences of neighbouring pixels and the magnification m, the
+   larger |eigenvalue| of J (the modulus of a complex pair), clamped to
+   [:data:`~gpu.executor.M_MIN`, :data:`~gpu.executor.M_MAX`]. Differences are central; where
+   forward and backward differences disagree by more than
+   :data:`~gpu.executor.JACOBIAN_JUMP` px (a discontinuity within the layer) the smaller
+   one-sided difference is used, and one-sided where a neighbour is missing, so an occlusion
+   edge does not inflate m (which would let a foreground grow by m pixels).
+2. **Search** (§5.3.2) per flow layer and pixel x from the parent's NNF of the same layer, only
+   in tiles whose cluster updates at step i (others copy the parent's NNF; cluster -1 tiles
+   therefore keep the root NNF):
+
+   - ``occlusion`` (Alg. 2, the default): the best accepted candidate among the parent's NNF
+     entries of ``x + [-p, p]^2`` (occlusion boundaries move at most p pixels), then the
+     +-1 refinement around it in the source (against error accumulation). If no entry of the
+     p-neighbourhood is accepted (a disocclusion in this layer), the refinement runs around
+     every entry of it (an extension of the paper that costs only at those pixels and can only
+     return accepted candidates: it recovers a surface the layer's own foreground had wiped
+     when that foreground moves back, even without layer sorting).
+   - ``direct`` (Alg. 1): the best accepted candidate among the sources ``r0 + [-p, p]^2``,
+     r0 the parent's NNF at x.
+
+   Acceptance and order are those of :mod:`gpu.executor` (``||x - q||_inf < m(r)``, nearest
+   depth wins, then the closest landing); the NNF stays integer.
+3. **Pick and shade**: per x the surface layer that the candidate order prefers (the z-test
+   across layers), then the colour at a sub-pixel source position: with ``q = f(r)`` and the
+   Jacobian J at r, the continuous source is ``r + J^-1 (x - q)`` (the local inverse of the
+   flow; the offset is clamped to +-1 px and dropped where J is singular) and the fetch is
+   bilinear over the 2x2 texels around it, restricted to texels of the same layer that are
+   covered and within :data:`~gpu.executor.SUBPIXEL_DEPTH_TOLERANCE` of r's depth (weights
+   renormalised). Lit: ``radiance = C + albedo/pi * sum_l E_l (w_l(s_i) V'_l - V_l)`` with C,
+   albedo, E_l and V_l fetched at the surface source (this is ``albedo/pi * sum_l E_l w_l V'_l``
+   because the LDI colour is ``albedo/pi * sum_l E_l V_l``, and it returns the LDI colour
+   bit for bit where nothing changes); ``V'_l`` is fetched the same way through the NNF of the
+   shadow layer (sorted layer, l) when it exists and is defined at x, else ``V'_l = V_l``.
+   Shading ``albedo`` (or no lights): the LDI colour.
+4. **Aggregate** (§5.4) through A, undefined pixels left out, float64 accumulators.
+
+The traversal keeps NNF sets only for samples on the plan's stack with children still to come
+(:func:`gpu.executor.traversal`), so memory grows with the stack depth, not with n_s.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+from flowschema.flow import FlowModel
+from flowschema.ldi import Ldi
+from flowschema.plan import Plan
+from gpu import executor as ex
+from usd_plugin.errors import MinwarpError
+
+SEARCH_MODES = ("occlusion", "direct")
+
+_KAPPA = ex.DISTANCE_WEIGHT
+_INF = np.inf
+
+
+# --- kernels -------------------------------------------------------------------------------------
+
+
+# Kernels work on flat pixel indices: per-pixel arrays are (layers, H * W, ...) views and an NNF
+# entry r = row * W + column indexes them directly (no integer division per candidate).
+
+
+@njit(parallel=True, cache=False)
+def _request_flow(root, weights, coeff, out):
+    """out (F, N, 3) float32 = root + sum_k coeff[k] * weights[..., k, :] (float32, k in order)."""
+    n_f, n, n_k3 = weights.shape
+    n_k = n_k3 // 3
+    rows = 64
+    n_blocks = -(-n // rows)
+    for job in prange(n_f * n_blocks):
+        f = job // n_blocks
+        i0 = (job % n_blocks) * rows
+        i1 = min(n, i0 + rows)
+        for i in range(i0, i1):
+            for j in range(3):
+                a = root[f, i, j]
+                for k in range(n_k):
+                    a += coeff[k] * weights[f, i, 3 * k + j]
+                out[f, i, j] = a
+
+
+@njit(cache=False)
+def _difference(flow, f, i, i_f, i_b, has_f, has_b, jump, ux, uy):
+    """d f_xy along one axis at flat pixel i: central, or one-sided across a jump or where a
+    neighbour (forward i_f, backward i_b) is missing; (ux, uy) for an isolated pixel."""
+    cx = np.float64(flow[f, i, 0])
+    cy = np.float64(flow[f, i, 1])
+    if has_f and has_b:
+        fx = np.float64(flow[f, i_f, 0]) - cx
+        fy = np.float64(flow[f, i_f, 1]) - cy
+        bx = cx - np.float64(flow[f, i_b, 0])
+        by = cy - np.float64(flow[f, i_b, 1])
+        if max(abs(fx - bx), abs(fy - by)) > jump:
+            if fx * fx + fy * fy <= bx * bx + by * by:
+                return fx, fy
+            return bx, by
+        return 0.5 * (fx + bx), 0.5 * (fy + by)
+    if has_f:
+        return np.float64(flow[f, i_f, 0]) - cx, np.float64(flow[f, i_f, 1]) - cy
+    if has_b:
+        return cx - np.float64(flow[f, i_b, 0]), cy - np.float64(flow[f, i_b, 1])
+    return ux, uy
+
+
+@njit(parallel=True, cache=False)
+def _jacobian(flow, valid, jac, cand, h, w, jump, m_min, m_max):
+    """jac (F, N, 4) float32 = (df_x/dx, df_x/dy, df_y/dx, df_y/dy); cand (F, N, 4) float32 =
+    (q_x, q_y, q_z, m): the flow and magnification packed for the search, m = 0 where invalid
+    (no output pixel accepts it: the validity test is the acceptance test)."""
+    n_f = valid.shape[0]
+    for fy in prange(n_f * h):
+        f = fy // h
+        y = fy % h
+        for x in range(w):
+            i = y * w + x
+            if not valid[f, i]:
+                jac[f, i, 0] = 1.0
+                jac[f, i, 1] = 0.0
+                jac[f, i, 2] = 0.0
+                jac[f, i, 3] = 1.0
+                cand[f, i, 0] = flow[f, i, 0]
+                cand[f, i, 1] = flow[f, i, 1]
+                cand[f, i, 2] = flow[f, i, 2]
+                cand[f, i, 3] = 0.0
+                continue
+            a, c = _difference(flow, f, i, i + 1, i - 1, x + 1 < w and valid[f, i + 1],
+                               x > 0 and valid[f, i - 1], jump, 1.0, 0.0)
+            b, d = _difference(flow, f, i, i + w, i - w, y + 1 < h and valid[f, i + w],
+                               y > 0 and valid[f, i - w], jump, 0.0, 1.0)
+            jac[f, i, 0] = a
+            jac[f, i, 1] = b
+            jac[f, i, 2] = c
+            jac[f, i, 3] = d
+            half = 0.5 * (a + d)
+            det = a * d - b * c
+            disc = half * half - det
+            if disc >= 0.0:
+                s = math.sqrt(disc)
+                m = max(abs(half + s), abs(half - s))
+            else:
+                m = math.sqrt(max(det, 0.0))  # complex pair: |lambda| = sqrt(det)
+            if not (m >= m_min):  # also NaN
+                m = m_min
+            if m > m_max:
+                m = m_max
+            cand[f, i, 0] = flow[f, i, 0]
+            cand[f, i, 1] = flow[f, i, 1]
+            cand[f, i, 2] = flow[f, i, 2]
+            cand[f, i, 3] = m
+
+
+@njit(cache=False)
+def _evaluate(cand, f, r, cx, cy, kappa):
+    """(accepted, key) of source r of layer f for the output pixel centre (cx, cy)."""
+    dx = abs(cx - np.float64(cand[f, r, 0]))
+    dy = abs(cy - np.float64(cand[f, r, 1]))
+    if not (max(dx, dy) < np.float64(cand[f, r, 3])):
+        return False, _INF
+    qz = np.float64(cand[f, r, 2])
+    return True, qz + kappa * abs(qz) * math.sqrt(dx * dx + dy * dy)
+
+
+@njit(cache=False)
+def _refine(cand, f, u, h, w, cx, cy, kappa, best, best_key):
+    """The +-1 refinement of Alg. 2 around source u: the best of (best, best_key) and u's 3x3."""
+    uy = u // w
+    ux = u - uy * w
+    for oy in range(-1, 2):
+        ry = uy + oy
+        if ry < 0 or ry >= h:
+            continue
+        for ox in range(-1, 2):
+            rx = ux + ox
+            if rx < 0 or rx >= w:
+                continue
+            r = ry * w + rx
+            ok, key = _evaluate(cand, f, r, cx, cy, kappa)
+            if ok and (key < best_key or (key == best_key and r < best)):
+                best_key = key
+                best = r
+    return best, best_key
+
+
+@njit(parallel=True, cache=False)
+def _search(cand, parent, parent_depth, out, out_depth, active, h, w, tile, radius, mode, kappa):
+    """One minimal warp of every flow layer: out / out_depth (F, N) from parent (see module)."""
+    n_f = cand.shape[0]
+    n_ty, n_tx = active.shape
+    n_tiles = n_ty * n_tx
+    for job in prange(n_f * n_tiles):
+        f = job // n_tiles
+        t = job % n_tiles
+        ty = t // n_tx
+        tx = t % n_tx
+        y0 = ty * tile
+        x0 = tx * tile
+        y1 = min(h, y0 + tile)
+        x1 = min(w, x0 + tile)
+        if not active[ty, tx]:
+            for y in range(y0, y1):
+                for x in range(x0, x1):
+                    out[f, y * w + x] = parent[f, y * w + x]
+                    out_depth[f, y * w + x] = parent_depth[f, y * w + x]
+            continue
+        for y in range(y0, y1):
+            cy = y + 0.5
+            for x in range(x0, x1):
+                cx = x + 0.5
+                best_key = _INF
+                best = -1
+                if mode == 0:
+                    for yy in range(max(0, y - radius), min(h, y + radius + 1)):
+                        for xx in range(max(0, x - radius), min(w, x + radius + 1)):
+                            r = parent[f, yy * w + xx]
+                            if r < 0:
+                                continue
+                            ok, key = _evaluate(cand, f, r, cx, cy, kappa)
+                            if ok and (key < best_key or (key == best_key and r < best)):
+                                best_key = key
+                                best = r
+                    if best >= 0:
+                        best, best_key = _refine(cand, f, best, h, w, cx, cy, kappa, best, best_key)
+                    else:  # nothing accepted (a disocclusion): refine around every entry
+                        for yy in range(max(0, y - radius), min(h, y + radius + 1)):
+                            for xx in range(max(0, x - radius), min(w, x + radius + 1)):
+                                r = parent[f, yy * w + xx]
+                                if r >= 0:
+                                    best, best_key = _refine(cand, f, r, h, w, cx, cy, kappa,
+                                                             best, best_key)
+                else:
+                    r0 = parent[f, y * w + x]
+                    if r0 >= 0:
+                        uy = r0 // w
+                        ux = r0 - uy * w
+                        for ry in range(max(0, uy - radius), min(h, uy + radius + 1)):
+                            for rx in range(max(0, ux - radius), min(w, ux + radius + 1)):
+                                r = ry * w + rx
+                                ok, key = _evaluate(cand, f, r, cx, cy, kappa)
+                                if ok and (key < best_key or (key == best_key and r < best)):
+                                    best_key = key
+                                    best = r
+                i = y * w + x
+                out[f, i] = best
+                if best >= 0:
+                    out_depth[f, i] = cand[f, best, 2]
+                else:
+                    out_depth[f, i] = np.float32(np.inf)
+
+
+@njit(cache=False)
+def _texel_weight(ty, tx, wt, depth, coverage, k, z0, tol, h, w):
+    if wt <= 0.0 or ty < 0 or ty >= h or tx < 0 or tx >= w or not coverage[k, ty * w + tx]:
+        return 0.0
+    if abs(np.float64(depth[k, ty * w + tx]) - z0) > tol:
+        return 0.0
+    return wt
+
+
+@njit(cache=False)
+def _subpixel(flow, jac, f, r, h, w, cx, cy, depth, coverage, k, ztol, subpixel):
+    """2x2 bilinear fetch at the refined source of r (flow layer f, texels of LDI layer k):
+    (flat index of the top-left texel, w00, w01, w10, w11), renormalised; see the module."""
+    ry = r // w
+    rx = r - ry * w
+    ex_ = 0.0
+    ey = 0.0
+    if subpixel:
+        a = np.float64(jac[f, r, 0])
+        b = np.float64(jac[f, r, 1])
+        c = np.float64(jac[f, r, 2])
+        d = np.float64(jac[f, r, 3])
+        det = a * d - b * c
+        if abs(det) > 1e-6:
+            px = cx - np.float64(flow[f, r, 0])
+            py = cy - np.float64(flow[f, r, 1])
+            ex_ = min(1.0, max(-1.0, (d * px - b * py) / det))
+            ey = min(1.0, max(-1.0, (-c * px + a * py) / det))
+    ux = rx + ex_
+    uy = ry + ey
+    x0 = int(math.floor(ux))
+    y0 = int(math.floor(uy))
+    fx = ux - x0
+    fy = uy - y0
+    z0 = np.float64(depth[k, r])
+    tol = ztol * abs(z0)
+    w00 = _texel_weight(y0, x0, (1.0 - fy) * (1.0 - fx), depth, coverage, k, z0, tol, h, w)
+    w01 = _texel_weight(y0, x0 + 1, (1.0 - fy) * fx, depth, coverage, k, z0, tol, h, w)
+    w10 = _texel_weight(y0 + 1, x0, fy * (1.0 - fx), depth, coverage, k, z0, tol, h, w)
+    w11 = _texel_weight(y0 + 1, x0 + 1, fy * fx, depth, coverage, k, z0, tol, h, w)
+    total = w00 + w01 + w10 + w11
+    if total <= 0.0:  # r itself (always one of the four texels) had zero weight: take it alone
+        return r, 1.0, 0.0, 0.0, 0.0
+    # texels with weight 0 may lie outside the image: clamp their index (they are skipped)
+    return y0 * w + x0, w00 / total, w01 / total, w10 / total, w11 / total
+
+
+@njit(cache=False)
+def _tap(base, j, w, n):
+    """Flat index of texel j (0..3: 00, 01, 10, 11) of the 2x2 at base, clamped into [0, n)."""
+    t = base + (j // 2) * w + (j % 2)
+    return min(n - 1, max(0, t))
+
+
+@njit(parallel=True, cache=False)
+def _shade(flow, jac, nnf, h, w, n_surface, shadow_index, color, albedo, irr, vis, depth, coverage,
+           light_w, lit, subpixel, kappa, ztol, out_rgb, out_defined, out_layer, out_src):
+    """Per pixel: the surface layer the candidate order picks, and its radiance (see module)."""
+    n = h * w
+    n_l = light_w.shape[0]
+    inv_pi = 1.0 / math.pi
+    for y in prange(h):
+        cy = y + 0.5
+        for x in range(w):
+            cx = x + 0.5
+            i = y * w + x
+            best_key = _INF
+            best_k = -1
+            best = -1
+            for k in range(n_surface):
+                r = nnf[k, i]
+                if r < 0:
+                    continue
+                qz = np.float64(flow[k, r, 2])
+                dx = cx - np.float64(flow[k, r, 0])
+                dy = cy - np.float64(flow[k, r, 1])
+                key = qz + kappa * abs(qz) * math.sqrt(dx * dx + dy * dy)
+                if key < best_key:
+                    best_key = key
+                    best_k = k
+                    best = r
+            out_layer[i] = best_k
+            out_src[i] = best
+            if best < 0:
+                out_defined[i] = False
+                out_rgb[i, 0] = 0.0
+                out_rgb[i, 1] = 0.0
+                out_rgb[i, 2] = 0.0
+                continue
+            out_defined[i] = True
+            k = best_k
+            base, w0, w1, w2, w3 = _subpixel(flow, jac, k, best, h, w, cx, cy, depth, coverage, k, ztol, subpixel)
+            wt = (w0, w1, w2, w3)
+            c0 = 0.0
+            c1 = 0.0
+            c2 = 0.0
+            for j in range(4):
+                if wt[j] == 0.0:
+                    continue
+                t = _tap(base, j, w, n)
+                c0 += wt[j] * color[k, t, 0]
+                c1 += wt[j] * color[k, t, 1]
+                c2 += wt[j] * color[k, t, 2]
+            if lit:
+                a0 = 0.0
+                a1 = 0.0
+                a2 = 0.0
+                for j in range(4):
+                    if wt[j] == 0.0:
+                        continue
+                    t = _tap(base, j, w, n)
+                    a0 += wt[j] * albedo[k, t, 0]
+                    a1 += wt[j] * albedo[k, t, 1]
+                    a2 += wt[j] * albedo[k, t, 2]
+                for li in range(n_l):
+                    e0 = 0.0
+                    e1 = 0.0
+                    e2 = 0.0
+                    v = 0.0
+                    for j in range(4):
+                        if wt[j] == 0.0:
+                            continue
+                        t = _tap(base, j, w, n)
+                        e0 += wt[j] * irr[k, t, li, 0]
+                        e1 += wt[j] * irr[k, t, li, 1]
+                        e2 += wt[j] * irr[k, t, li, 2]
+                        v += wt[j] * vis[k, t, li]
+                    vp = v
+                    sf = shadow_index[k, li]
+                    if sf >= 0:
+                        r2 = nnf[sf, i]
+                        if r2 >= 0:
+                            sbase, s0, s1, s2, s3 = _subpixel(flow, jac, sf, r2, h, w, cx, cy, depth, coverage,
+                                                              k, ztol, subpixel)
+                            sw = (s0, s1, s2, s3)
+                            vp = 0.0
+                            for j in range(4):
+                                if sw[j] != 0.0:
+                                    vp += sw[j] * vis[k, _tap(sbase, j, w, n), li]
+                    dv = light_w[li] * vp - v
+                    if dv != 0.0:
+                        c0 += a0 * inv_pi * e0 * dv
+                        c1 += a1 * inv_pi * e1 * dv
+                        c2 += a2 * inv_pi * e2 * dv
+            out_rgb[i, 0] = c0
+            out_rgb[i, 1] = c1
+            out_rgb[i, 2] = c2
+
+
+@njit(parallel=True, cache=False)
+def _accumulate(rgb, defined, h, w, outputs, weights, acc_rgb, acc_w):
+    """acc_rgb[o] += a * rgb, acc_w[o] += a over defined pixels, for every (o, a) of the row."""
+    n = outputs.shape[0]
+    n_c = weights.shape[1]
+    for y in prange(h):
+        for j in range(n):
+            o = outputs[j]
+            for i in range(y * w, y * w + w):
+                if not defined[i]:
+                    continue
+                for c in range(3):
+                    acc_rgb[o, i, c] += weights[j, c if n_c == 3 else 0] * np.float64(rgb[i, c])
+                for c in range(n_c):
+                    acc_w[o, i, c] += weights[j, c]
+
+
+# --- executor ------------------------------------------------------------------------------------
+
+
+@dataclass
+class SampleState:
+    """What one step produced, for tests and tools (arrays are the executor's buffers: copy them
+    to keep them past the callback).
+
+    ``nnf`` / ``depth`` (F, H, W) per flow layer (sorted layers, flat source index, -1
+    undefined); ``flow`` (F, H, W, 3) and ``magnification`` (F, H, W; 0 where invalid) of the request;
+    ``pick_layer`` / ``pick_src`` (H, W): the surface flow layer (= sorted layer) and source
+    the pixel shows; ``rgb`` (H, W, 3) float32, ``defined`` (H, W); ``active`` the searched
+    tiles; ``scene`` the :class:`~gpu.executor.Prepared` layers.
+    """
+
+    index: int
+    parent: int
+    sample: np.ndarray
+    nnf: np.ndarray
+    depth: np.ndarray
+    flow: np.ndarray
+    magnification: np.ndarray
+    pick_layer: np.ndarray
+    pick_src: np.ndarray
+    rgb: np.ndarray
+    defined: np.ndarray
+    active: np.ndarray
+    scene: ex.Prepared
+
+    def nnf_yx(self) -> np.ndarray:
+        """(F, H, W, 2) int32 (row, column) of every NNF entry, -1 where undefined."""
+        w = self.scene.width
+        out = np.stack(np.divmod(self.nnf, w), axis=-1).astype(np.int32)
+        out[self.nnf < 0] = -1
+        return out
+
+    def pick_ldi_layer(self) -> np.ndarray:
+        """(H, W) the LDI's own layer number the pixel shows (-1 undefined)."""
+        out = np.full(self.pick_layer.shape, -1, np.int64)
+        ok = self.pick_layer >= 0
+        sy, sx = np.divmod(self.pick_src[ok], self.scene.width)
+        out[ok] = self.scene.layer_of[self.pick_layer[ok], sy, sx]
+        return out
+
+
+class CpuExecutor:
+    """Replays plans on the CPU (numba). Options:
+
+    ``search``: 'occlusion' (Alg. 2) or 'direct' (Alg. 1); ``sort_layers``: per-pixel layer
+    sorting (§5.3.3); ``subpixel``: sub-pixel colour fetch; ``skip_tiles``: use the plan's tile
+    clusters (False searches every tile at every step); ``on_sample(state)``: called after each
+    step with a :class:`SampleState`; ``threads``: numba threads (None: numba's default);
+    ``premultiplied``: premultiply RGB by alpha in the result (default straight RGB).
+    """
+
+    name = "cpu"
+
+    def __init__(self, search: str = "occlusion", sort_layers: bool = True, subpixel: bool = True,
+                 skip_tiles: bool = True, on_sample: Callable[[SampleState], None] | None = None,
+                 threads: int | None = None, premultiplied: bool = False):
+        if search not in SEARCH_MODES:
+            raise ValueError(f"search must be one of {SEARCH_MODES}, got {search!r}")
+        self.search = search
+        self.sort_layers = sort_layers
+        self.subpixel = subpixel
+        self.skip_tiles = skip_tiles
+        self.on_sample = on_sample
+        self.threads = threads
+        self.premultiplied = premultiplied
+
+    def replay(self, ldi: Ldi, flow: FlowModel, plan: Plan, progressive: float = 1.0,
+               stats: dict | None = None) -> dict[str, np.ndarray]:
+        if self.threads is not None:
+            numba.set_num_threads(int(self.threads))
+        t_start = time.perf_counter()
+        ex.check_plan(plan, flow)
+        scene = ex.prepare(ldi, flow, sort=self.sort_layers)
+        n_steps = ex.n_progressive_steps(plan.n_samples, progressive)
+        h, w = scene.height, scene.width
+        n_f = scene.n_flow_layers
+        clusters = ex.tile_grid(plan, h, w)
+        tile = ex.tile_size_of(plan, h, w)
+        if not self.skip_tiles:
+            clusters = np.zeros((-(-h // tile), -(-w // tile)), np.int32)
+        radius = ex.search_radius(plan.p)
+        mode = SEARCH_MODES.index(self.search)
+        coeffs = flow.basis().coefficients(plan.samples[:n_steps]) if flow.n_pilots else np.zeros((n_steps, 0))
+        kappa = float(ex.DISTANCE_WEIGHT)
+        ztol = float(ex.SUBPIXEL_DEPTH_TOLERANCE)
+
+        flow_now = np.empty((n_f, h, w, 3), np.float32)
+        jac = np.empty((n_f, h, w, 4), np.float32)
+        cand = np.empty((n_f, h, w, 4), np.float32)
+        mag = cand[..., 3]  # a view: the magnification, 0 where invalid
+        rgb = np.empty((h, w, 3), np.float32)
+        defined = np.empty((h, w), np.bool_)
+        pick_layer = np.empty((h, w), np.int32)
+        pick_src = np.empty((h, w), np.int32)
+        n_o = plan.n_outputs
+        n_c = 3 if np.ndim(plan.aggregation[2]) == 2 else 1
+        acc_rgb = np.zeros((n_o, h, w, 3), np.float64)
+        acc_w = np.zeros((n_o, h, w, n_c), np.float64)
+        total = np.zeros((n_o, n_c), np.float64)
+
+        n_px = h * w
+        flat = lambda a: a.reshape((a.shape[0], n_px) + a.shape[3:])  # noqa: E731  (views)
+        root_f, weights_f = flat(scene.root), scene.weights.reshape(n_f, n_px, -1)
+        valid_f, flow_f, jac_f, cand_f = flat(scene.valid), flat(flow_now), flat(jac), flat(cand)
+        ldi_f = [flat(a) for a in (scene.color, scene.albedo, scene.irradiance, scene.visibility,
+                                   scene.depth, scene.coverage)]
+        rgb_f, defined_f = rgb.reshape(n_px, 3), defined.reshape(n_px)
+        layer_f, src_f = pick_layer.reshape(n_px), pick_src.reshape(n_px)
+        acc_rgb_f, acc_w_f = acc_rgb.reshape(n_o, n_px, 3), acc_w.reshape(n_o, n_px, n_c)
+        root_nnf = scene.identity_nnf
+        root_depth = np.where(scene.valid, scene.root[..., 2], np.float32(np.inf)).astype(np.float32)
+        states: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        pool: list[tuple[np.ndarray, np.ndarray]] = []
+        peak = 0
+        timing = {"request": 0.0, "search": 0.0, "shade": 0.0, "aggregate": 0.0}
+        tiles_searched = tiles_total = 0
+        all_tiles = np.ones(clusters.shape, np.uint8)
+
+        for step in ex.traversal(plan, n_steps):
+            i = step.index
+            t0 = time.perf_counter()
+            if i == 0:
+                flow_now[...] = scene.root
+            else:
+                _request_flow(root_f, weights_f, coeffs[i].astype(np.float32), flow_f)
+            _jacobian(flow_f, valid_f, jac_f, cand_f, h, w, ex.JACOBIAN_JUMP, ex.M_MIN, ex.M_MAX)
+            t1 = time.perf_counter()
+            if i == 0:
+                nnf, depth = root_nnf, root_depth
+                active = all_tiles
+            else:
+                nnf, depth = pool.pop() if pool else (np.empty((n_f, h, w), np.int32), np.empty((n_f, h, w), np.float32))
+                active = ex.active_tiles(plan, clusters, i)
+                pnnf, pdepth = states[step.parent]
+                _search(cand_f, flat(pnnf), flat(pdepth), flat(nnf), flat(depth), active,
+                        h, w, tile, radius, mode, kappa)
+                tiles_searched += int(active.sum())
+                tiles_total += active.size
+            t2 = time.perf_counter()
+            lw = ex.light_weights(ldi, flow.domain, plan.samples[i])[: scene.n_lights]
+            _shade(flow_f, jac_f, flat(nnf), h, w, scene.n_layers, scene.shadow_index, *ldi_f,
+                   np.ascontiguousarray(lw, np.float64), scene.lit, self.subpixel, kappa, ztol,
+                   rgb_f, defined_f, layer_f, src_f)
+            t3 = time.perf_counter()
+            outs, vals = ex.aggregation_row(plan, i)
+            if outs.size:
+                _accumulate(rgb_f, defined_f, h, w, outs, vals, acc_rgb_f, acc_w_f)
+                np.add.at(total, outs, vals)
+            t4 = time.perf_counter()
+            timing["request"] += t1 - t0
+            timing["search"] += t2 - t1
+            timing["shade"] += t3 - t2
+            timing["aggregate"] += t4 - t3
+            if self.on_sample is not None:
+                self.on_sample(SampleState(i, step.parent, plan.samples[i], nnf, depth, flow_now, mag,
+                                           pick_layer, pick_src, rgb, defined, active, scene))
+            for r in step.release:
+                buf = states.pop(r, None)
+                if buf is not None and buf[0] is not root_nnf:
+                    pool.append(buf)
+            if step.keep:
+                states[i] = (nnf, depth)
+            elif i > 0:
+                pool.append((nnf, depth))
+            peak = max(peak, len(states))
+
+        images = ex.finalize(acc_rgb, acc_w, total, self.premultiplied)
+        if stats is not None:
+            n_warp = max(n_steps - 1, 0)
+            stats.update({
+                "executor": self.name,
+                "steps": n_steps,
+                "n_samples": plan.n_samples,
+                "flow_layers": n_f,
+                "seconds": time.perf_counter() - t_start,
+                "request_ms_per_sample": 1e3 * timing["request"] / n_steps,
+                "search_ms_per_sample": 1e3 * timing["search"] / max(n_warp, 1),
+                "shade_ms_per_sample": 1e3 * timing["shade"] / n_steps,
+                "aggregate_ms_per_sample": 1e3 * timing["aggregate"] / n_steps,
+                "tiles_searched": tiles_searched,
+                "tiles_total": tiles_total,
+                "tile_searched_fraction": tiles_searched / tiles_total if tiles_total else 1.0,
+                "nnf_sets_peak": peak + 1,
+                "max_stack_depth": plan.max_stack_depth,
+                "sorted_layers": scene.sorted,
+            })
+        return {spec.name: images[o] for o, spec in enumerate(plan.outputs)}
+
+
+def replay(ldi: Ldi, flow: FlowModel, plan: Plan, progressive: float = 1.0, stats: dict | None = None,
+           **options) -> dict[str, np.ndarray]:
+    """Replay ``plan`` on the CPU: ``{output name: (H, W, 4) float32 RGBA}`` (straight RGB, alpha
+    = coverage). ``options`` go to :class:`CpuExecutor`."""
+    return CpuExecutor(**options).replay(ldi, flow, plan, progressive=progressive, stats=stats)
+
+
+def warmup() -> None:
+    """Compile the kernels (numba compiles on first call): replays a tiny two-layer plan."""
+    from flowschema.domain import SampleDomain
+    from flowschema.plan import OutputSpec
+
+    h = w = 4
+    depth = np.full((2, h, w), 5.0, np.float32)
+    depth[1] = 9.0
+    yy, xx = np.mgrid[0:h, 0:w]
+    root = np.stack(np.broadcast_arrays(xx + 0.5, yy + 0.5, depth), axis=-1).astype(np.float32)
+    zeros = lambda *s: np.zeros(s, np.float32)  # noqa: E731
+    from usd_plugin.snapshot import CameraState
+
+    ldi = Ldi(color=zeros(2, h, w, 3), depth=depth, position=zeros(2, h, w, 3), normal=zeros(2, h, w, 3),
+              albedo=zeros(2, h, w, 3), object_id=np.zeros((2, h, w), np.int32),
+              prim_id=np.zeros((2, h, w), np.int32), bary=zeros(2, h, w, 2), irradiance=zeros(2, h, w, 1, 3),
+              visibility=zeros(2, h, w, 1), camera=CameraState("/c", np.eye(4), 5.0, 3.6, 3.6), time=0.0,
+              frame=0.0, light_kinds=("rect",), shading="lit")
+    dom = SampleDomain(("time",))
+    flow = FlowModel(domain=dom, pilots=np.array([[0.0], [1.0]]), root=root, weights=zeros(2, h, w, 2, 3),
+                     valid=np.ones((2, h, w), bool), kernel_scale=2.0)
+    plan = Plan(domain=dom, p=1.0, b=np.ones(1), samples=np.array([[0.0], [0.1]]),
+                parent=np.array([-1, 0], np.int32), stack_pops=np.zeros(2, np.int32),
+                stack_pushes=np.array([1, 0], np.uint8), tile_size=0, tile_clusters=np.zeros((0, 0), np.int32),
+                cluster_bounds=np.zeros((0, 1)), cluster_updates=np.zeros((2, 0), np.uint8),
+                aggregation=(np.array([0, 1, 2]), np.zeros(2, np.int64), np.full(2, 0.5)),
+                outputs=(OutputSpec("beauty", "single"),))
+    CpuExecutor().replay(ldi, flow, plan)
+
+
+__all__ = ["CpuExecutor", "SampleState", "replay", "warmup", "SEARCH_MODES", "MinwarpError"]

@@ -1,0 +1,491 @@
+"""What every plan executor shares (paper §5.3, §5.4): the :class:`Executor` protocol and pure
+NumPy helpers, so the CPU executor (:mod:`gpu.cpu`) and a GL one agree by construction.
+
+Conventions (both executors):
+
+- **Flow layers.** One per LDI surface layer (``surface:k``) and per shadow layer
+  (``shadow:k:light``), see :mod:`flowschema.flow`. Screen positions are pixels, x right, y
+  down, the centre of pixel ``(row j, column i)`` at ``(i + 0.5, j + 0.5)``; depth is camera
+  depth (positive in front).
+- **NNF.** Per flow layer an ``(H, W)`` int32 field: for output pixel x the flat index
+  ``row * W + column`` of its source pixel in that layer, -1 = undefined; plus the source's
+  depth at the current sample (float32). The root NNF is the identity on valid pixels.
+- **Per-pixel layer sorting** (§5.3.3, :func:`sort_layers`): the covered layers of every pixel
+  are pushed to the back (a pixel with n surfaces uses layers L-n..L-1, in front-to-back
+  order), so a background seen alone is on the same layer as where it is seen behind a
+  foreground and is not wiped by it. Shadow flow layers follow their surface: ``shadow:k:l`` of
+  a pixel moves with layer k's surface to its sorted layer. Executors work on the sorted layers;
+  :attr:`Prepared.layer_of` maps back to the LDI's own layer numbers.
+- **Candidate order.** A source r (valid in its layer) at sample s is *accepted* for output
+  pixel x when ``||x - q||_inf < m(r)``, with ``q = f(0, s)(r)`` and m the magnification at
+  r (§5.3.1, :data:`M_MIN`..:data:`M_MAX`). Among accepted candidates the smallest
+  ``key = q_z + DISTANCE_WEIGHT * |q_z| * ||x - q||_2`` wins, ties to the smaller flat source
+  index: nearest depth wins (Alg. 1, 2), and on one surface (depths within a few per cent) the
+  source that lands closest to x. The key is a function of the current sample's flow alone, so
+  a minimal warp that finds the optimum has no memory of the path (no error accumulation).
+  The comparison runs in float64 on the float32 flow. The same order picks the surface layer of
+  a pixel across layers (the z-test between layers: occlusion). :func:`forward_splat_reference`
+  is the brute-force optimum under this order.
+- **Aggregation** (§5.4): output o accumulates ``A[i, o] * rgb_i`` and ``A[i, o]`` over the
+  samples where the pixel is defined (per channel for RGB weights); RGB is the renormalised mean
+  over defined samples (straight, not premultiplied), alpha the A-weighted fraction of samples
+  where the pixel is defined (coverage). Float64 accumulators, float32 RGBA out.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Iterator, Protocol, runtime_checkable
+
+import numpy as np
+
+from flowschema.flow import FlowModel
+from flowschema.ldi import Ldi
+from flowschema.plan import Plan
+from usd_plugin.errors import MinwarpError
+
+#: weight of the landing distance (pixels) against depth in the candidate key (relative depth)
+DISTANCE_WEIGHT = 0.02
+#: magnification bounds (the acceptance half-width, pixels)
+M_MIN = 0.5
+M_MAX = 8.0
+#: one-sided differences are used for the Jacobian where forward and backward differences
+#: disagree by more than this (pixels): a discontinuity of the layer (an occlusion edge)
+JACOBIAN_JUMP = 0.5
+#: texels of the 2x2 sub-pixel fetch must be within this relative depth of the NNF's source
+SUBPIXEL_DEPTH_TOLERANCE = 0.05
+#: lights whose light sample (light_u, light_v) goes through the elliptical disk map
+ELLIPTICAL_LIGHT_KINDS = ("disk", "sphere", "distant")
+
+
+@runtime_checkable
+class Executor(Protocol):
+    """Replays a minimal-warp plan: ``{output name: (H, W, 4) float32 RGBA}`` (straight RGB,
+    alpha = coverage). ``progressive`` replays the first ``ceil(progressive * n_s)`` steps;
+    ``stats`` (a dict) receives timings and counters."""
+
+    name: str
+
+    def replay(
+        self, ldi: Ldi, flow: FlowModel, plan: Plan, progressive: float = 1.0, stats: dict | None = None
+    ) -> dict[str, np.ndarray]: ...
+
+
+# --- flow layers and sorting ---------------------------------------------------------------------
+
+
+def parse_layer_sources(sources, n_layers: int) -> list[tuple[str, int, int]]:
+    """``[(kind, ldi layer, light or -1)]`` of every flow layer; MinwarpError if ill-formed."""
+    out = []
+    for src in sources:
+        parts = str(src).split(":")
+        try:
+            if parts[0] == "surface" and len(parts) == 2:
+                item = ("surface", int(parts[1]), -1)
+            elif parts[0] == "shadow" and len(parts) == 3:
+                item = ("shadow", int(parts[1]), int(parts[2]))
+            else:
+                raise ValueError
+        except ValueError:
+            raise MinwarpError(f"flow layer source {src!r} is neither 'surface:k' nor 'shadow:k:light'") from None
+        if not 0 <= item[1] < n_layers:
+            raise MinwarpError(f"flow layer source {src!r} names LDI layer {item[1]}; the LDI has {n_layers}")
+        out.append(item)
+    return out
+
+
+def sort_layers(coverage: np.ndarray) -> np.ndarray:
+    """(L, H, W) int: the LDI layer at each sorted layer, -1 = empty (paper §5.3.3).
+
+    Every pixel's covered layers keep their front-to-back order and are pushed to the back.
+    """
+    cov = np.asarray(coverage, bool)
+    n_layers = cov.shape[0]
+    dest = n_layers - cov.sum(axis=0)[None] + np.cumsum(cov, axis=0) - 1
+    src = np.full(cov.shape, -1, np.int64)
+    k, y, x = np.nonzero(cov)
+    src[dest[k, y, x], y, x] = k
+    return src
+
+
+def _gather(a: np.ndarray, src: np.ndarray, fill=0) -> np.ndarray:
+    """a (L, H, W, ...) gathered at layer src (L', H, W) (-1: ``fill``)."""
+    _, h, w = src.shape
+    yy, xx = np.meshgrid(np.arange(h), np.arange(w), indexing="ij")
+    out = a[np.maximum(src, 0), yy[None], xx[None]]
+    out[src < 0] = fill
+    return out
+
+
+@dataclass
+class Prepared:
+    """An LDI and its flow model on sorted layers, as the executors read them.
+
+    Flow layers: ``L`` surface layers first (flow layer k = sorted surface layer k), then the
+    shadow layers; ``shadow_index[k, l]`` is the flow layer of (sorted layer k, light l) or -1.
+    """
+
+    height: int
+    width: int
+    n_layers: int
+    n_lights: int
+    lit: bool
+    color: np.ndarray  # (L, H, W, 3) float32
+    albedo: np.ndarray  # (L, H, W, 3) float32
+    irradiance: np.ndarray  # (L, H, W, n_l, 3) float32
+    visibility: np.ndarray  # (L, H, W, n_l) float32
+    depth: np.ndarray  # (L, H, W) float32 (root depth; inf where empty)
+    coverage: np.ndarray  # (L, H, W) bool
+    layer_of: np.ndarray  # (L, H, W) int: the LDI's layer at each sorted layer, -1 empty
+    root: np.ndarray  # (F, H, W, 3) float32
+    weights: np.ndarray  # (F, H, W, K, 3) float32
+    valid: np.ndarray  # (F, H, W) bool: flow and (for surfaces) coverage
+    flow_kind: np.ndarray  # (F,) int8: 0 surface, 1 shadow
+    flow_layer: np.ndarray  # (F,) int32: sorted LDI layer whose pixels the flow layer moves
+    flow_light: np.ndarray  # (F,) int32: light of a shadow layer, -1 for surfaces
+    shadow_index: np.ndarray  # (L, n_l) int32
+    sorted: bool = True
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def n_flow_layers(self) -> int:
+        return int(self.root.shape[0])
+
+    @property
+    def identity_nnf(self) -> np.ndarray:
+        """(F, H, W) int32 root NNF: identity where valid, -1 elsewhere."""
+        idx = np.arange(self.height * self.width, dtype=np.int32).reshape(self.height, self.width)
+        return np.where(self.valid, idx[None], np.int32(-1)).astype(np.int32)
+
+
+def prepare(ldi: Ldi, flow: FlowModel, sort: bool = True) -> Prepared:
+    """Check that ``ldi`` and ``flow`` belong together and lay them out on sorted layers."""
+    n_layers, h, w = ldi.depth.shape
+    if flow.root.shape[1:3] != (h, w):
+        raise MinwarpError(f"flow model is {flow.root.shape[2]}x{flow.root.shape[1]} pixels, the LDI {w}x{h}")
+    sources = parse_layer_sources(flow.layer_sources, n_layers)
+    if len(sources) != flow.n_layers:
+        raise MinwarpError(f"flow model has {flow.n_layers} layers but {len(sources)} layer sources")
+    n_lights = int(ldi.visibility.shape[-1]) if ldi.visibility.ndim == 4 else 0
+    for kind, _, light in sources:
+        if kind == "shadow" and not 0 <= light < n_lights:
+            raise MinwarpError(f"flow layer 'shadow:*:{light}' names light {light}; the LDI has {n_lights}")
+    surface_flow = np.full(n_layers, -1, np.int64)
+    shadow_flow = np.full((n_layers, max(n_lights, 1)), -1, np.int64)
+    for f, (kind, k, light) in enumerate(sources):
+        if kind == "surface":
+            surface_flow[k] = f
+        else:
+            shadow_flow[k, light] = f
+    cov = ldi.coverage
+    src = sort_layers(cov) if sort else np.where(cov, np.arange(n_layers)[:, None, None], -1)
+    identity = np.all((src == np.arange(n_layers)[:, None, None]) | (src < 0) & ~cov)
+    f32 = lambda a: np.ascontiguousarray(a, np.float32)  # noqa: E731
+    irr = ldi.irradiance if n_lights else np.zeros((n_layers, h, w, 0, 3), np.float32)
+    vis = ldi.visibility if n_lights else np.zeros((n_layers, h, w, 0), np.float32)
+    if identity:
+        color, albedo, depth, coverage = ldi.color, ldi.albedo, ldi.depth, cov
+    else:
+        color, albedo, irr, vis = (_gather(a, src) for a in (ldi.color, ldi.albedo, irr, vis))
+        depth = _gather(ldi.depth, src, np.inf)
+        coverage = src >= 0
+
+    # flow layers on sorted layers: L surfaces, then (sorted layer, light) shadow layers
+    index: list[np.ndarray] = []  # (H, W) flow layer to gather from, -1 = none
+    kinds, layers, lights = [], [], []
+    for k in range(n_layers):
+        s = src[k]
+        index.append(np.where(s >= 0, surface_flow[np.maximum(s, 0)], -1))
+        kinds.append(0), layers.append(k), lights.append(-1)
+    shadow_index = np.full((n_layers, n_lights), -1, np.int32)
+    for light in range(n_lights):
+        if not np.any(shadow_flow[:, light] >= 0):
+            continue
+        for k in range(n_layers):
+            s = src[k]
+            fi = np.where(s >= 0, shadow_flow[np.maximum(s, 0), light], -1)
+            if np.any(fi >= 0):
+                shadow_index[k, light] = len(index)
+                index.append(fi)
+                kinds.append(1), layers.append(k), lights.append(light)
+    index_a = np.stack(index)  # (F', H, W)
+    single = []  # per new flow layer: the one flow layer it reads (-1: none), None if several
+    for j in range(len(index)):
+        u = np.unique(index_a[j][index_a[j] >= 0])
+        single.append(int(u[0]) if u.size == 1 else (-1 if u.size == 0 else None))
+    if all(g is not None for g in single):
+        g = np.maximum(np.asarray(single, np.int64), 0)
+        if np.array_equal(g, np.arange(flow.n_layers)):
+            root, weights, valid = flow.root, flow.weights, flow.valid & (index_a >= 0)  # no copy
+        else:
+            root, weights, valid = flow.root[g], flow.weights[g], flow.valid[g] & (index_a >= 0)
+    else:
+        yy, xx = np.meshgrid(np.arange(h), np.arange(w), indexing="ij")
+        fi = np.maximum(index_a, 0)
+        root = flow.root[fi, yy[None], xx[None]]
+        weights = flow.weights[fi, yy[None], xx[None]]
+        valid = flow.valid[fi, yy[None], xx[None]] & (index_a >= 0)
+        root[index_a < 0] = 0.0
+        weights[index_a < 0] = 0.0
+    valid = valid & coverage[np.asarray(layers)]
+    return Prepared(
+        height=h, width=w, n_layers=n_layers, n_lights=n_lights,
+        lit=(ldi.shading != "albedo" and n_lights > 0),
+        color=f32(color), albedo=f32(albedo), irradiance=f32(irr), visibility=f32(vis),
+        depth=f32(depth), coverage=np.ascontiguousarray(coverage), layer_of=src,
+        root=f32(root), weights=f32(weights), valid=np.ascontiguousarray(valid),
+        flow_kind=np.asarray(kinds, np.int8), flow_layer=np.asarray(layers, np.int32),
+        flow_light=np.asarray(lights, np.int32), shadow_index=shadow_index, sorted=not identity,
+    )
+
+
+# --- per-sample inputs ---------------------------------------------------------------------------
+
+
+def light_weights(ldi: Ldi, domain, s: np.ndarray) -> np.ndarray:
+    """(n_l,) float64 sampling weight w_l(s) of every light at sample s.
+
+    Disk, sphere and distant lights map (light_u, light_v) through the elliptical disk map and
+    carry :func:`planner.lights.elliptical_weight` (4/pi at the centre, mean 1 over the square),
+    also at the root sample; rect and dome lights, and domains without light dimensions, 1.
+    """
+    n_l = len(ldi.light_kinds) if ldi.light_kinds else (ldi.visibility.shape[-1] if ldi.visibility.ndim == 4 else 0)
+    w = np.ones(n_l)
+    names = tuple(domain.names)
+    if "light_u" not in names and "light_v" not in names:
+        return w
+    u = float(s[names.index("light_u")]) if "light_u" in names else 0.0
+    v = float(s[names.index("light_v")]) if "light_v" in names else 0.0
+    a = math.sqrt(max(1.0 - 0.5 * v * v, 1e-300))
+    b = math.sqrt(max(1.0 - 0.5 * u * u, 1e-300))
+    ew = abs(a * b - (u * v) ** 2 / (4.0 * a * b)) / (math.pi / 4.0)  # planner.lights.elliptical_weight
+    for i, kind in enumerate(ldi.light_kinds[:n_l]):
+        if kind in ELLIPTICAL_LIGHT_KINDS:
+            w[i] = ew
+    return w
+
+
+def search_radius(p: float) -> int:
+    """The p-neighbourhood radius of the search: ceil(p), at least 1."""
+    return max(1, int(math.ceil(float(p) - 1e-9)))
+
+
+def tile_grid(plan: Plan, height: int, width: int) -> np.ndarray:
+    """(n_ty, n_tx) int32 cluster per tile (-1 skipped); one cluster 0 for all tiles if the plan
+    has no tiling. MinwarpError if the plan's tile grid does not fit the image."""
+    t = int(plan.tile_size) if plan.tile_size else 0
+    clusters = np.asarray(plan.tile_clusters)
+    if t <= 0 or clusters.size == 0:
+        return np.zeros((1, 1), np.int32)
+    shape = (-(-height // t), -(-width // t))
+    if clusters.shape != shape:
+        raise MinwarpError(
+            f"plan tiles are {clusters.shape[1]}x{clusters.shape[0]} of {t} px; a {width}x{height} "
+            f"image needs {shape[1]}x{shape[0]}"
+        )
+    n_c = int(np.asarray(plan.cluster_updates).shape[1]) if np.ndim(plan.cluster_updates) == 2 else 0
+    if clusters.max(initial=-1) >= n_c:
+        raise MinwarpError(f"plan tile cluster {int(clusters.max())} has no update pattern ({n_c} clusters)")
+    return clusters.astype(np.int32)
+
+
+def tile_size_of(plan: Plan, height: int, width: int) -> int:
+    clusters = np.asarray(plan.tile_clusters)
+    if not plan.tile_size or clusters.size == 0:
+        return max(height, width)
+    return int(plan.tile_size)
+
+
+def active_tiles(plan: Plan, clusters: np.ndarray, i: int) -> np.ndarray:
+    """(n_ty, n_tx) uint8: tiles searched at step i (cluster >= 0 and it updates at step i)."""
+    upd = np.asarray(plan.cluster_updates)
+    if np.asarray(plan.tile_clusters).size == 0:
+        return np.ones(clusters.shape, np.uint8)
+    if upd.ndim != 2 or upd.shape[1] == 0:
+        return np.zeros(clusters.shape, np.uint8)
+    row = np.concatenate([upd[i].astype(bool), [False]])
+    return row[np.where(clusters >= 0, clusters, upd.shape[1])].astype(np.uint8)
+
+
+def n_progressive_steps(n_samples: int, fraction: float) -> int:
+    """Steps replayed for a progressive fraction: ceil(f * n_s), at least 1, at most n_s."""
+    if not (0.0 < float(fraction) <= 1.0):
+        raise MinwarpError(f"progressive fraction must be in (0, 1], got {fraction}")
+    return max(1, min(n_samples, int(math.ceil(float(fraction) * n_samples - 1e-9))))
+
+
+def check_plan(plan: Plan, flow: FlowModel) -> None:
+    n_s = plan.n_samples
+    if n_s < 1 or np.any(np.asarray(plan.samples[0]) != 0.0):
+        raise MinwarpError("plan: sample 0 must be the root s = 0")
+    if plan.samples.shape[1] != flow.domain.n_d or tuple(plan.domain.names) != tuple(flow.domain.names):
+        raise MinwarpError(
+            f"plan samples the domain {tuple(plan.domain.names)}, the flow model {tuple(flow.domain.names)}"
+        )
+    for name, a in (("parent", plan.parent), ("stack_pops", plan.stack_pops), ("stack_pushes", plan.stack_pushes)):
+        if np.shape(a) != (n_s,):
+            raise MinwarpError(f"plan: {name} has shape {np.shape(a)}, expected ({n_s},)")
+    indptr, indices, values = plan.aggregation
+    if len(indptr) != n_s + 1 or (len(indices) and (np.min(indices) < 0 or np.max(indices) >= plan.n_outputs)):
+        raise MinwarpError("plan: aggregation matrix does not match the samples and outputs")
+    if np.ndim(values) not in (1, 2) or (np.ndim(values) == 2 and np.shape(values)[1] != 3):
+        raise MinwarpError(f"plan: aggregation values have shape {np.shape(values)}, expected (nnz,) or (nnz, 3)")
+
+
+# --- traversal -----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Step:
+    """One step of the traversal: produce ``index`` from ``parent`` (-1 for the root); keep its
+    state if ``keep`` (a later sample warps from it); states of ``release`` may be dropped after
+    the step (their last child was this step)."""
+
+    index: int
+    parent: int
+    keep: bool
+    release: tuple[int, ...]
+
+
+def traversal(plan: Plan, n_steps: int | None = None) -> Iterator[Step]:
+    """The plan's traversal with its stack ops checked (the parent of every step is on top).
+
+    States are released as soon as their last child has been produced, so at most
+    ``max_stack_depth + 1`` are alive (fewer when a sample's children come early).
+    """
+    n_s = plan.n_samples
+    n = n_s if n_steps is None else n_steps
+    parent = np.asarray(plan.parent, np.int64)
+    last_child = np.full(n_s, -1, np.int64)
+    for i in range(1, n):
+        last_child[parent[i]] = i
+    stack: list[int] = []
+    for i in range(n):
+        pops = int(plan.stack_pops[i])
+        if pops > len(stack):
+            raise MinwarpError(f"plan: step {i} pops {pops} entries from a stack of {len(stack)}")
+        if pops:
+            del stack[len(stack) - pops:]
+        if i == 0:
+            if parent[0] != -1:
+                raise MinwarpError("plan: the root sample has a parent")
+        elif not stack or stack[-1] != parent[i]:
+            top = stack[-1] if stack else None
+            raise MinwarpError(f"plan: step {i} warps from sample {parent[i]} but the stack top is {top}")
+        keep = bool(plan.stack_pushes[i]) and last_child[i] > i
+        if plan.stack_pushes[i]:
+            stack.append(i)
+        release = (int(parent[i]),) if i > 0 and last_child[parent[i]] == i else ()
+        yield Step(i, int(parent[i]), keep, release)
+
+
+# --- aggregation ---------------------------------------------------------------------------------
+
+
+def aggregation_row(plan: Plan, i: int) -> tuple[np.ndarray, np.ndarray]:
+    """(outputs (n,) int64, weights (n, C) float64) of sample i; C = 1 or 3 (RGB weights)."""
+    indptr, indices, values = plan.aggregation
+    a, b = int(indptr[i]), int(indptr[i + 1])
+    vals = np.asarray(values[a:b], np.float64)
+    if vals.ndim == 1:
+        vals = vals[:, None]
+    return np.asarray(indices[a:b], np.int64), np.ascontiguousarray(vals)
+
+
+def accumulate_numpy(acc_rgb, acc_w, rgb, defined, outputs, weights) -> None:
+    """NumPy form of the per-sample accumulation (the CPU executor does it with numba)."""
+    d = defined[..., None].astype(np.float64)
+    for o, a in zip(outputs, weights):
+        aw = a[None, None, :] * d
+        acc_rgb[o] += aw * rgb if a.size == 3 else aw * rgb.astype(np.float64)
+        acc_w[o] += aw
+
+
+def finalize(acc_rgb: np.ndarray, acc_w: np.ndarray, total: np.ndarray, premultiplied: bool = False) -> np.ndarray:
+    """(n_o, H, W, 4) float32 RGBA from the accumulators: acc_rgb (n_o, H, W, 3), acc_w
+    (n_o, H, W, C) and total (n_o, C) = sum of A over the replayed samples."""
+    w = np.broadcast_to(acc_w, acc_rgb.shape)
+    rgb = np.divide(acc_rgb, w, out=np.zeros_like(acc_rgb), where=w > 0)
+    mean_total = total.mean(axis=-1)
+    alpha = np.divide(
+        acc_w.mean(axis=-1), mean_total[:, None, None], out=np.zeros(acc_w.shape[:3]),
+        where=mean_total[:, None, None] > 0,
+    )
+    alpha = np.clip(alpha, 0.0, 1.0)
+    if premultiplied:
+        rgb = rgb * alpha[..., None]
+    return np.concatenate([rgb, alpha[..., None]], axis=-1).astype(np.float32)
+
+
+# --- brute-force reference -----------------------------------------------------------------------
+
+
+def candidate_key(qx, qy, qz, cx, cy):
+    """Key of the candidate order (see the module docstring), float64; with the inf-norm distance."""
+    qx, qy, qz = (np.asarray(a, np.float64) for a in (qx, qy, qz))
+    dx = np.abs(cx - qx)
+    dy = np.abs(cy - qy)
+    key = qz + DISTANCE_WEIGHT * np.abs(qz) * np.sqrt(dx * dx + dy * dy)
+    return key, np.maximum(dx, dy)
+
+
+def forward_splat_reference(flow: np.ndarray, magnification: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The 'theoretical optimum' (brute force): every valid source pixel of every flow layer is
+    splatted to every output pixel that accepts it, and the candidate order keeps the best.
+
+    flow (F, H, W, 3) float32 at the sample, magnification (F, H, W), valid (F, H, W).
+    Returns (nnf (F, H, W) int32, depth (F, H, W) float32). Pure NumPy, for tests.
+    """
+    n_f, h, w = valid.shape
+    nnf = np.full((n_f, h, w), -1, np.int32)
+    depth = np.full((n_f, h, w), np.inf, np.float32)
+    for f in range(n_f):
+        ry, rx = np.nonzero(valid[f])
+        q = flow[f, ry, rx]
+        m = magnification[f, ry, rx].astype(np.float64)
+        reach = int(math.ceil(float(m.max(initial=1.0)))) + 1
+        tgt, keys, srcs = [], [], []
+        base_x = np.floor(q[:, 0].astype(np.float64)).astype(np.int64)
+        base_y = np.floor(q[:, 1].astype(np.float64)).astype(np.int64)
+        for oy in range(-reach, reach + 1):
+            for ox in range(-reach, reach + 1):
+                tx, ty = base_x + ox, base_y + oy
+                inside = (tx >= 0) & (tx < w) & (ty >= 0) & (ty < h)
+                key, dinf = candidate_key(q[:, 0], q[:, 1], q[:, 2], tx + 0.5, ty + 0.5)
+                ok = inside & (dinf < m)
+                tgt.append((ty * w + tx)[ok])
+                keys.append(key[ok])
+                srcs.append((ry * w + rx)[ok])
+        tgt_a, key_a, src_a = (np.concatenate(a) for a in (tgt, keys, srcs))
+        if tgt_a.size == 0:
+            continue
+        order = np.lexsort((src_a, key_a, tgt_a))
+        tgt_a, src_a = tgt_a[order], src_a[order]
+        first = np.ones(tgt_a.size, bool)
+        first[1:] = tgt_a[1:] != tgt_a[:-1]
+        nnf.reshape(n_f, -1)[f, tgt_a[first]] = src_a[first]
+        sy, sx = np.divmod(src_a[first], w)
+        depth.reshape(n_f, -1)[f, tgt_a[first]] = flow[f, sy, sx, 2]
+    return nnf, depth
+
+
+def pick_layers(flow: np.ndarray, nnf: np.ndarray, surface_layers) -> tuple[np.ndarray, np.ndarray]:
+    """Per pixel the surface flow layer (-1 undefined) and source that the candidate order picks
+    among ``surface_layers`` (the z-test across layers); NumPy, for tests."""
+    _, h, w = nnf.shape
+    best_key = np.full((h, w), np.inf)
+    best_layer = np.full((h, w), -1, np.int32)
+    best_src = np.full((h, w), -1, np.int32)
+    cy, cx = np.meshgrid(np.arange(h) + 0.5, np.arange(w) + 0.5, indexing="ij")
+    for f in surface_layers:
+        r = nnf[f]
+        ok = r >= 0
+        sy, sx = np.divmod(np.maximum(r, 0), w)
+        q = flow[f, sy, sx]
+        key, _ = candidate_key(q[..., 0], q[..., 1], q[..., 2], cx, cy)
+        better = ok & (key < best_key)
+        best_key[better] = key[better]
+        best_layer[better] = f
+        best_src[better] = r[better]
+    return best_layer, best_src
