@@ -141,6 +141,38 @@ def cmd_flow(args) -> int:
     return 0
 
 
+def cmd_plan(args) -> int:
+    """Plan the minimal warps of a flow file: samples, tree, stack, tiles, aggregation."""
+    import os
+
+    from flowschema import usd_io
+    from planner.plan import DEFAULT_MAX_SAMPLES, make_plan
+
+    out = _output_path(args.output, (".usdc", ".usda", ".usd", ".usdz"))
+    max_samples = DEFAULT_MAX_SAMPLES if args.max_samples is None else args.max_samples
+    if max_samples < 1:
+        raise MinwarpError(f"--max-samples {max_samples}: must be >= 1")
+    t0 = time.perf_counter()
+    ldi, flow, meta = usd_io.read_flow(args.flow)
+    t1 = time.perf_counter()
+    plan = make_plan(
+        flow, p=args.p, tile=args.tile, clusters=args.clusters, outputs=args.outputs,
+        max_samples=max_samples, raise_p=args.raise_p, seed=args.seed, shutter=args.shutter,
+    )
+    t2 = time.perf_counter()
+    usd_io.write_plan(out, ldi, flow, plan, meta["scene_path"], precision=meta["precision"])
+    t3 = time.perf_counter()
+    stages = ", ".join(f"{k} {v:.3f}" for k, v in plan.planning_seconds.items())
+    size = sum(os.path.getsize(f) for f in out.parent.glob(out.stem + ".*") if f.is_file())
+    print(
+        f"wrote {out}: n_s {plan.n_samples}, b [{', '.join(f'{v:.2f}' for v in plan.b)}] at p {plan.p:g}, "
+        f"tree depth {plan.tree_depth}, stack {plan.max_stack_depth}, {plan.cluster_bounds.shape[0]} clusters, "
+        f"{100 * plan.skipped_tile_fraction:.1f} % tiles skipped, outputs {', '.join(o.name for o in plan.outputs)}, "
+        f"{size / 1e6:.2f} MB | read {t1 - t0:.2f} s, plan {t2 - t1:.2f} s ({stages}), write {t3 - t2:.2f} s"
+    )
+    return 0
+
+
 def cmd_info(args) -> int:
     """What a minwarp file holds (plan / flow layer, or LDI EXR), as text or JSON."""
     import json
@@ -228,6 +260,19 @@ def _parser() -> argparse.ArgumentParser:
     flow.add_argument("--precision", choices=("half", "float"), default="half",
                       help="EXR pixel type of the flow weights (default half)")
     flow.set_defaults(func=cmd_flow)
+
+    plan = sub.add_parser("plan", help="plan the minimal warps of a flow file")
+    plan.add_argument("flow", type=Path, metavar="FLOW", help="flow layer written by minwarp flow")
+    plan.add_argument("--p", type=float, default=1.0, help="largest pixel motion per warp (default 1)")
+    plan.add_argument("--tile", type=int, default=16, help="tile size in pixels, a power of two (default 16)")
+    plan.add_argument("--clusters", type=int, default=20, help="k-means tile clusters (default 20)")
+    plan.add_argument("--outputs", default="single", help="single | stereo | lightfield:NxM | upsample:K (comma list)")
+    plan.add_argument("--shutter", choices=("box", "tent"), default="box", help="shutter filter (default box)")
+    plan.add_argument("--max-samples", type=int, default=None, help="sample budget (default 200000)")
+    plan.add_argument("--raise-p", action="store_true", help="raise --p to fit --max-samples instead of failing")
+    plan.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    plan.add_argument("-o", "--output", type=Path, required=True, metavar="PATH", help="plan layer (.usdc)")
+    plan.set_defaults(func=cmd_plan)
 
     info = sub.add_parser("info", help="what a minwarp file holds")
     info.add_argument("file", type=Path, metavar="FILE", help="plan / flow layer (.usd*) or LDI (.exr)")

@@ -1,0 +1,147 @@
+"""Plan a minimal warp (paper §5.1, §5.2, §5.4): from a flow model to a :class:`Plan`.
+
+Stages, each timed (``Plan.planning_seconds``):
+
+1. ``bounds``: Eq. 2 bound ``b`` and per-tile bounds (:mod:`planner.bounds`);
+2. ``budget``: ``n_s`` from the grid of size 1/b; over ``max_samples`` it is an error naming
+   what to change, or, with ``raise_p``, ``p`` grows until it fits (with a warning);
+3. ``sampling``: correlated multi-jittered grid, root included (:mod:`planner.sampling`);
+4. ``graph`` / ``tree`` / ``connection`` / ``linearize`` / ``stack`` (:mod:`planner.tree`);
+5. ``tiling``: flow AABBs, inverse-flow tile bounds, skipped tiles, k-means clusters and
+   their update patterns along the traversal (:mod:`planner.tiles`);
+6. ``aggregation``: the matrix A of the requested outputs (:mod:`planner.aggregation`);
+   connection samples (inserted by connection sampling) carry no weight.
+
+``--max-samples`` bounds the samples actually warped, connection samples included (measured:
+connection sampling adds 0.65-0.9 samples per grid sample on CMJ grids, see
+:func:`planner.tree.build_traversal`).
+Deterministic: the same inputs and seed give the same plan, byte for byte once written.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+import numpy as np
+
+from flowschema.flow import FlowModel
+from flowschema.plan import Plan
+from planner import aggregation, bounds, sampling, tiles, tree
+from usd_plugin.errors import MinwarpError
+
+#: default largest number of samples a plan may have (--max-samples)
+DEFAULT_MAX_SAMPLES = 200_000
+
+
+def estimate_samples(b: np.ndarray, domain) -> int:
+    """Samples of the grid of size 1/b (lens dims clipped to the disk: x pi/4), before connection sampling."""
+    cells = sampling.grid_cells(b, domain)
+    n = 1.0
+    for name, c in zip(domain.names, cells):
+        n *= c + 1 if name.startswith("view") else c
+    if "lens_u" in domain.names:
+        n *= math.pi / 4.0
+    return int(math.ceil(n))
+
+
+def fit_budget(b: np.ndarray, p: float, domain, max_samples: int, raise_p: bool, warn=None) -> tuple[np.ndarray, float]:
+    """(b, p) within ``max_samples``: unchanged, or p raised (b scaled by p / p') when allowed."""
+    n_s = estimate_samples(b, domain)
+    if n_s <= max_samples:
+        return b, p
+    if not raise_p:
+        active = [f"{n}: {math.ceil(v * 2)} cells" for n, v in zip(domain.names, b) if v > 0]
+        raise MinwarpError(
+            f"the plan needs n_s = {n_s} samples at --p {p:g} ({', '.join(active)}) but --max-samples is "
+            f"{max_samples}: raise --p (a larger warp per step), allow it with --raise-p, raise --max-samples, "
+            "or reduce the blur (a larger fStop, a shorter shutter, a smaller light)"
+        )
+    scale = 1.0
+    while estimate_samples(b / scale, domain) > max_samples:
+        scale *= 1.05
+    new_p = p * scale
+    (warn or _warn)(f"plan: n_s = {n_s} > --max-samples {max_samples}: raised --p from {p:g} to {new_p:.3g} "
+                    f"(n_s = {estimate_samples(b / scale, domain)})")
+    return b / scale, new_p
+
+
+def make_plan(
+    flow: FlowModel,
+    p: float = 1.0,
+    tile: int = 16,
+    clusters: int = 20,
+    outputs: str = "single",
+    max_samples: int = DEFAULT_MAX_SAMPLES,
+    raise_p: bool = False,
+    seed: int = 0,
+    shutter: str = "box",
+    farthest_first: bool = True,
+    warn=None,
+) -> Plan:
+    """The plan of ``flow`` (see the module docstring). ``farthest_first`` orders children for
+    progressive previews (the first part of the traversal already covers the domain)."""
+    if not p > 0:
+        raise MinwarpError(f"--p {p}: must be > 0 pixels")
+    if tile < 1 or tile & (tile - 1):
+        raise MinwarpError(f"--tile {tile}: must be a power of two")
+    if clusters < 1:
+        raise MinwarpError(f"--clusters {clusters}: must be >= 1")
+    domain = flow.domain
+    specs = aggregation.parse_outputs(outputs, domain)
+    seconds: dict[str, float] = {}
+    t = time.perf_counter()
+    bnd = bounds.flow_bounds(flow, p, tile)
+    seconds["bounds"], t = time.perf_counter() - t, time.perf_counter()
+    b, p_used = fit_budget(bnd.b, p, domain, max_samples, raise_p, warn)
+    seconds["budget"], t = time.perf_counter() - t, time.perf_counter()
+    for _attempt in range(8):  # connection sampling adds samples the grid estimate cannot see
+        grid = sampling.sample_grid(b, domain, seed)
+        seconds["sampling"], t = time.perf_counter() - t, time.perf_counter()
+        trav = tree.build_traversal(grid, b, seed, farthest_first)
+        seconds.update(trav.seconds)
+        t = time.perf_counter()
+        n_s = len(trav.samples)
+        if n_s <= max_samples:
+            break
+        if not raise_p:
+            raise MinwarpError(
+                f"the plan needs n_s = {n_s} samples ({len(grid)} on the grid + {n_s - len(grid)} connection "
+                f"samples) at --p {p_used:g} but --max-samples is {max_samples}: raise --p, allow it with "
+                "--raise-p, raise --max-samples, or reduce the blur"
+            )
+        scale = (n_s / max_samples) ** (1.0 / max(1, int(np.count_nonzero(b))))
+        b, p_used = b / scale, p_used * scale
+        (warn or _warn)(f"plan: {n_s} samples with connection sampling > --max-samples {max_samples}: "
+                        f"raised --p to {p_used:.3g}")
+    tile_b = bnd.tile_b * (p / p_used)
+    aabbs = tiles.flow_aabbs(flow)
+    b_tilde = tiles.inverse_tile_bounds(aabbs, tile_b, tile)
+    tile_clusters, cluster_bounds = tiles.cluster_tiles(b_tilde, clusters, seed)
+    updates, _ = tiles.cluster_updates(trav.samples, trav.parent, cluster_bounds)
+    seconds["tiling"], t = time.perf_counter() - t, time.perf_counter()
+    weighted = trav.grid_index >= 0  # connection samples carry no weight
+    agg = aggregation.aggregation_matrix(trav.samples, domain, specs, shutter=shutter, weight_mask=weighted)
+    seconds["aggregation"] = time.perf_counter() - t
+    return Plan(
+        domain=domain,
+        p=float(p_used),
+        b=np.asarray(b, np.float64),
+        samples=trav.samples,
+        parent=trav.parent,
+        stack_pops=trav.stack_pops,
+        stack_pushes=trav.stack_pushes,
+        tile_size=int(tile),
+        tile_clusters=tile_clusters.astype(np.int32),
+        cluster_bounds=np.asarray(cluster_bounds, np.float64),
+        cluster_updates=updates.astype(np.uint8),
+        aggregation=agg,
+        outputs=specs,
+        seed=int(seed),
+        planning_seconds=seconds,
+    )
+
+
+def _warn(message: str) -> None:
+    print(f"minwarp: warning: {message}", file=sys.stderr)
