@@ -47,6 +47,7 @@ The traversal keeps NNF sets only for samples on the plan's stack with children 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -76,8 +77,9 @@ _INF = np.inf
 
 
 @njit(parallel=True, cache=False)
-def _request_flow(root, weights, coeff, out):
-    """out (F, N, 3) float32 = root + sum_k coeff[k] * weights[..., k, :] (float32, k in order)."""
+def _request_flow(root, weights, coeff, valid, out):
+    """out (F, N, 3) float32 = root + sum_k coeff[k] * weights[..., k, :] (float32, k in order);
+    the root where the pixel is not valid (sparse back layers cost little)."""
     n_f, n, n_k3 = weights.shape
     n_k = n_k3 // 3
     rows = 64
@@ -87,6 +89,11 @@ def _request_flow(root, weights, coeff, out):
         i0 = (job % n_blocks) * rows
         i1 = min(n, i0 + rows)
         for i in range(i0, i1):
+            if not valid[f, i]:
+                out[f, i, 0] = root[f, i, 0]
+                out[f, i, 1] = root[f, i, 1]
+                out[f, i, 2] = root[f, i, 2]
+                continue
             for j in range(3):
                 a = root[f, i, j]
                 for k in range(n_k):
@@ -305,22 +312,72 @@ def _subpixel(flow, jac, f, r, h, w, cx, cy, depth, coverage, k, ztol, subpixel)
     total = w00 + w01 + w10 + w11
     if total <= 0.0:  # r itself (always one of the four texels) had zero weight: take it alone
         return r, 1.0, 0.0, 0.0, 0.0
-    # texels with weight 0 may lie outside the image: clamp their index (they are skipped)
     return y0 * w + x0, w00 / total, w01 / total, w10 / total, w11 / total
 
 
 @njit(cache=False)
-def _tap(base, j, w, n):
-    """Flat index of texel j (0..3: 00, 01, 10, 11) of the 2x2 at base, clamped into [0, n)."""
-    t = base + (j // 2) * w + (j % 2)
-    return min(n - 1, max(0, t))
+def _fetch3(arr, k, base, w, w00, w01, w10, w11):
+    """Bilinear fetch of arr[k, texel, 0:3] over the 2x2 at flat index base (zero weights skipped)."""
+    c0 = 0.0
+    c1 = 0.0
+    c2 = 0.0
+    if w00 != 0.0:
+        c0 += w00 * arr[k, base, 0]
+        c1 += w00 * arr[k, base, 1]
+        c2 += w00 * arr[k, base, 2]
+    if w01 != 0.0:
+        c0 += w01 * arr[k, base + 1, 0]
+        c1 += w01 * arr[k, base + 1, 1]
+        c2 += w01 * arr[k, base + 1, 2]
+    if w10 != 0.0:
+        c0 += w10 * arr[k, base + w, 0]
+        c1 += w10 * arr[k, base + w, 1]
+        c2 += w10 * arr[k, base + w, 2]
+    if w11 != 0.0:
+        c0 += w11 * arr[k, base + w + 1, 0]
+        c1 += w11 * arr[k, base + w + 1, 1]
+        c2 += w11 * arr[k, base + w + 1, 2]
+    return c0, c1, c2
+
+
+@njit(cache=False)
+def _fetch_light(irr, vis, k, li, base, w, w00, w01, w10, w11):
+    """Bilinear fetch of light li's irradiance (3) and visibility at the 2x2 at base."""
+    e0 = 0.0
+    e1 = 0.0
+    e2 = 0.0
+    v = 0.0
+    for j in range(4):
+        wt = w00 if j == 0 else (w01 if j == 1 else (w10 if j == 2 else w11))
+        if wt == 0.0:
+            continue
+        t = base + (j // 2) * w + (j % 2)
+        e0 += wt * irr[k, t, li, 0]
+        e1 += wt * irr[k, t, li, 1]
+        e2 += wt * irr[k, t, li, 2]
+        v += wt * vis[k, t, li]
+    return e0, e1, e2, v
+
+
+@njit(cache=False)
+def _fetch_vis(vis, k, li, base, w, w00, w01, w10, w11):
+    v = 0.0
+    if w00 != 0.0:
+        v += w00 * vis[k, base, li]
+    if w01 != 0.0:
+        v += w01 * vis[k, base + 1, li]
+    if w10 != 0.0:
+        v += w10 * vis[k, base + w, li]
+    if w11 != 0.0:
+        v += w11 * vis[k, base + w + 1, li]
+    return v
 
 
 @njit(parallel=True, cache=False)
 def _shade(flow, jac, nnf, h, w, n_surface, shadow_index, color, albedo, irr, vis, depth, coverage,
            light_w, lit, subpixel, kappa, ztol, out_rgb, out_defined, out_layer, out_src):
-    """Per pixel: the surface layer the candidate order picks, and its radiance (see module)."""
-    n = h * w
+    """Per pixel: the surface layer the candidate order picks, and its radiance (see module).
+    Texels of zero weight are never read (their index may lie outside the image)."""
     n_l = light_w.shape[0]
     inv_pi = 1.0 / math.pi
     for y in prange(h):
@@ -354,53 +411,19 @@ def _shade(flow, jac, nnf, h, w, n_surface, shadow_index, color, albedo, irr, vi
             out_defined[i] = True
             k = best_k
             base, w0, w1, w2, w3 = _subpixel(flow, jac, k, best, h, w, cx, cy, depth, coverage, k, ztol, subpixel)
-            wt = (w0, w1, w2, w3)
-            c0 = 0.0
-            c1 = 0.0
-            c2 = 0.0
-            for j in range(4):
-                if wt[j] == 0.0:
-                    continue
-                t = _tap(base, j, w, n)
-                c0 += wt[j] * color[k, t, 0]
-                c1 += wt[j] * color[k, t, 1]
-                c2 += wt[j] * color[k, t, 2]
+            c0, c1, c2 = _fetch3(color, k, base, w, w0, w1, w2, w3)
             if lit:
-                a0 = 0.0
-                a1 = 0.0
-                a2 = 0.0
-                for j in range(4):
-                    if wt[j] == 0.0:
-                        continue
-                    t = _tap(base, j, w, n)
-                    a0 += wt[j] * albedo[k, t, 0]
-                    a1 += wt[j] * albedo[k, t, 1]
-                    a2 += wt[j] * albedo[k, t, 2]
+                a0, a1, a2 = _fetch3(albedo, k, base, w, w0, w1, w2, w3)
                 for li in range(n_l):
-                    e0 = 0.0
-                    e1 = 0.0
-                    e2 = 0.0
-                    v = 0.0
-                    for j in range(4):
-                        if wt[j] == 0.0:
-                            continue
-                        t = _tap(base, j, w, n)
-                        e0 += wt[j] * irr[k, t, li, 0]
-                        e1 += wt[j] * irr[k, t, li, 1]
-                        e2 += wt[j] * irr[k, t, li, 2]
-                        v += wt[j] * vis[k, t, li]
+                    e0, e1, e2, v = _fetch_light(irr, vis, k, li, base, w, w0, w1, w2, w3)
                     vp = v
                     sf = shadow_index[k, li]
                     if sf >= 0:
                         r2 = nnf[sf, i]
                         if r2 >= 0:
-                            sbase, s0, s1, s2, s3 = _subpixel(flow, jac, sf, r2, h, w, cx, cy, depth, coverage,
-                                                              k, ztol, subpixel)
-                            sw = (s0, s1, s2, s3)
-                            vp = 0.0
-                            for j in range(4):
-                                if sw[j] != 0.0:
-                                    vp += sw[j] * vis[k, _tap(sbase, j, w, n), li]
+                            sb, s0, s1, s2, s3 = _subpixel(flow, jac, sf, r2, h, w, cx, cy, depth, coverage,
+                                                           k, ztol, subpixel)
+                            vp = _fetch_vis(vis, k, li, sb, w, s0, s1, s2, s3)
                     dv = light_w[li] * vp - v
                     if dv != 0.0:
                         c0 += a0 * inv_pi * e0 * dv
@@ -508,10 +531,9 @@ class CpuExecutor:
         n_steps = ex.n_progressive_steps(plan.n_samples, progressive)
         h, w = scene.height, scene.width
         n_f = scene.n_flow_layers
-        clusters = ex.tile_grid(plan, h, w)
-        tile = ex.tile_size_of(plan, h, w)
+        clusters, tile = ex.tile_grid(plan, h, w)
         if not self.skip_tiles:
-            clusters = np.zeros((-(-h // tile), -(-w // tile)), np.int32)
+            clusters = np.zeros_like(clusters)
         radius = ex.search_radius(plan.p)
         mode = SEARCH_MODES.index(self.search)
         coeffs = flow.basis().coefficients(plan.samples[:n_steps]) if flow.n_pilots else np.zeros((n_steps, 0))
@@ -556,7 +578,7 @@ class CpuExecutor:
             if i == 0:
                 flow_now[...] = scene.root
             else:
-                _request_flow(root_f, weights_f, coeffs[i].astype(np.float32), flow_f)
+                _request_flow(root_f, weights_f, coeffs[i].astype(np.float32), valid_f, flow_f)
             _jacobian(flow_f, valid_f, jac_f, cand_f, h, w, ex.JACOBIAN_JUMP, ex.M_MIN, ex.M_MAX)
             t1 = time.perf_counter()
             if i == 0:
@@ -564,7 +586,7 @@ class CpuExecutor:
                 active = all_tiles
             else:
                 nnf, depth = pool.pop() if pool else (np.empty((n_f, h, w), np.int32), np.empty((n_f, h, w), np.float32))
-                active = ex.active_tiles(plan, clusters, i)
+                active = ex.active_tiles(plan, clusters, i) if self.skip_tiles else all_tiles
                 pnnf, pdepth = states[step.parent]
                 _search(cand_f, flat(pnnf), flat(pdepth), flat(nnf), flat(depth), active,
                         h, w, tile, radius, mode, kappa)
@@ -628,6 +650,41 @@ def replay(ldi: Ldi, flow: FlowModel, plan: Plan, progressive: float = 1.0, stat
     return CpuExecutor(**options).replay(ldi, flow, plan, progressive=progressive, stats=stats)
 
 
+def path_plan(plan: Plan, index: int) -> Plan:
+    """The chain plan of sample ``index``'s root path in ``plan`` (same tiles and update rows;
+    aggregation: the last sample alone into every output)."""
+    path = [int(index)]
+    while plan.parent[path[-1]] >= 0:
+        path.append(int(plan.parent[path[-1]]))
+    path = np.asarray(path[::-1], np.int64)
+    n = len(path)
+    rows = np.zeros(n + 1, np.int64)
+    rows[-1] = plan.n_outputs
+    values = np.ones((plan.n_outputs,) + np.shape(plan.aggregation[2])[1:])
+    return dataclasses.replace(
+        plan, samples=plan.samples[path], parent=np.arange(-1, n - 1, dtype=np.int32),
+        stack_pops=np.zeros(n, np.int32), stack_pushes=(np.arange(n) < n - 1).astype(np.uint8),
+        cluster_updates=np.asarray(plan.cluster_updates)[path] if np.ndim(plan.cluster_updates) == 2 else plan.cluster_updates,
+        aggregation=(rows, np.arange(plan.n_outputs, dtype=np.int64), values),
+    )
+
+
+def sample_state(ldi: Ldi, flow: FlowModel, plan: Plan, index: int, **options) -> SampleState:
+    """The :class:`SampleState` (NNFs, flow, picks, image) of sample ``index`` of ``plan``,
+    replaying only its root path; arrays are copies. For tests and executor comparisons."""
+    got: list[SampleState] = []
+
+    def keep(st: SampleState) -> None:
+        got.append(SampleState(**{k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in vars(st).items()}))
+
+    sub = path_plan(plan, index)
+    CpuExecutor(on_sample=keep, **options).replay(ldi, flow, sub)
+    last = got[-1]
+    last.index = int(index)
+    last.parent = int(plan.parent[index])
+    return last
+
+
 def warmup() -> None:
     """Compile the kernels (numba compiles on first call): replays a tiny two-layer plan."""
     from flowschema.domain import SampleDomain
@@ -658,4 +715,4 @@ def warmup() -> None:
     CpuExecutor().replay(ldi, flow, plan)
 
 
-__all__ = ["CpuExecutor", "SampleState", "replay", "warmup", "SEARCH_MODES", "MinwarpError"]
+__all__ = ["CpuExecutor", "SampleState", "replay", "sample_state", "path_plan", "warmup", "SEARCH_MODES", "MinwarpError"]

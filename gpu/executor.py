@@ -271,13 +271,19 @@ def search_radius(p: float) -> int:
     return max(1, int(math.ceil(float(p) - 1e-9)))
 
 
-def tile_grid(plan: Plan, height: int, width: int) -> np.ndarray:
-    """(n_ty, n_tx) int32 cluster per tile (-1 skipped); one cluster 0 for all tiles if the plan
-    has no tiling. MinwarpError if the plan's tile grid does not fit the image."""
+#: tile size of the executors' own grid when a plan has no tiling (all tiles update at every step)
+DEFAULT_TILE = 32
+
+
+def tile_grid(plan: Plan, height: int, width: int) -> tuple[np.ndarray, int]:
+    """((n_ty, n_tx) int32 cluster per tile (-1 skipped), tile size). A plan without tiling
+    (``tile_clusters`` empty) gets a grid of :data:`DEFAULT_TILE` whose tiles all update.
+    MinwarpError if the plan's tile grid does not fit the image."""
     t = int(plan.tile_size) if plan.tile_size else 0
     clusters = np.asarray(plan.tile_clusters)
     if t <= 0 or clusters.size == 0:
-        return np.zeros((1, 1), np.int32)
+        t = DEFAULT_TILE
+        return np.zeros((-(-height // t), -(-width // t)), np.int32), t
     shape = (-(-height // t), -(-width // t))
     if clusters.shape != shape:
         raise MinwarpError(
@@ -285,16 +291,11 @@ def tile_grid(plan: Plan, height: int, width: int) -> np.ndarray:
             f"image needs {shape[1]}x{shape[0]}"
         )
     n_c = int(np.asarray(plan.cluster_updates).shape[1]) if np.ndim(plan.cluster_updates) == 2 else 0
+    if np.shape(plan.cluster_updates)[0] != plan.n_samples:
+        raise MinwarpError(f"plan: cluster_updates has {np.shape(plan.cluster_updates)[0]} rows, expected {plan.n_samples}")
     if clusters.max(initial=-1) >= n_c:
         raise MinwarpError(f"plan tile cluster {int(clusters.max())} has no update pattern ({n_c} clusters)")
-    return clusters.astype(np.int32)
-
-
-def tile_size_of(plan: Plan, height: int, width: int) -> int:
-    clusters = np.asarray(plan.tile_clusters)
-    if not plan.tile_size or clusters.size == 0:
-        return max(height, width)
-    return int(plan.tile_size)
+    return clusters.astype(np.int32), t
 
 
 def active_tiles(plan: Plan, clusters: np.ndarray, i: int) -> np.ndarray:

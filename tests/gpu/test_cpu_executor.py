@@ -16,7 +16,7 @@ from flowschema.flow import FlowModel
 from flowschema.ldi import Ldi
 from flowschema.plan import OutputSpec, Plan
 from gpu import executor as ex
-from gpu.cpu import CpuExecutor, replay
+from gpu.cpu import CpuExecutor, replay, sample_state, warmup
 from usd_plugin.errors import MinwarpError
 from usd_plugin.snapshot import CameraState
 
@@ -368,6 +368,10 @@ def test_stack_tree_equals_recomputing_each_sample_along_its_path():
         assert np.array_equal(last["nnf"], st["nnf"])
         assert np.array_equal(last["rgb"], st["rgb"])
         assert np.array_equal(last["defined"], st["defined"])
+    for i in (5, 8):  # the same through the public helper
+        got = sample_state(ldi, flow, plan, i)
+        assert got.index == i and np.array_equal(got.nnf, states[i]["nnf"]) and np.array_equal(got.rgb, states[i]["rgb"])
+        assert np.array_equal(got.nnf_yx()[..., 0] * ldi.width + got.nnf_yx()[..., 1], np.where(got.nnf >= 0, got.nnf, -ldi.width - 1))
 
 
 def test_aggregation_with_rgb_weights_renormalises_over_defined_pixels():
@@ -441,6 +445,7 @@ def test_shadow_layer_moves_visibility_over_a_static_surface():
 
 
 def test_executor_protocol_and_errors():
+    warmup()
     assert isinstance(CpuExecutor(), ex.Executor) and CpuExecutor().name == "cpu"
     with pytest.raises(ValueError):
         CpuExecutor(search="nope")
