@@ -269,7 +269,7 @@ def _search(cand, parent, parent_depth, out, out_depth, active, h, w, tile, radi
                     out_depth[f, i] = np.float32(np.inf)
 
 
-@njit(cache=False)
+@njit(cache=False, inline="always")
 def _texel_weight(ty, tx, wt, depth, coverage, k, z0, tol, h, w):
     if wt <= 0.0 or ty < 0 or ty >= h or tx < 0 or tx >= w or not coverage[k, ty * w + tx]:
         return 0.0
@@ -278,7 +278,7 @@ def _texel_weight(ty, tx, wt, depth, coverage, k, z0, tol, h, w):
     return wt
 
 
-@njit(cache=False)
+@njit(cache=False, inline="always")
 def _subpixel(flow, jac, f, r, h, w, cx, cy, depth, coverage, k, ztol, subpixel):
     """2x2 bilinear fetch at the refined source of r (flow layer f, texels of LDI layer k):
     (flat index of the top-left texel, w00, w01, w10, w11), renormalised; see the module."""
@@ -315,7 +315,7 @@ def _subpixel(flow, jac, f, r, h, w, cx, cy, depth, coverage, k, ztol, subpixel)
     return y0 * w + x0, w00 / total, w01 / total, w10 / total, w11 / total
 
 
-@njit(cache=False)
+@njit(cache=False, inline="always")
 def _fetch3(arr, k, base, w, w00, w01, w10, w11):
     """Bilinear fetch of arr[k, texel, 0:3] over the 2x2 at flat index base (zero weights skipped)."""
     c0 = 0.0
