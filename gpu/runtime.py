@@ -44,6 +44,8 @@ SEARCH_MODES = ("occlusion", "direct")
 MAX_BUFFER_BYTES = 128 * 1024 * 1024
 #: the largest pilot-offset chunk of one flow layer (a buffer of its own; tests lower it)
 WEIGHT_CHUNK_BYTES = MAX_BUFFER_BYTES
+#: work groups per dispatch dimension (GL's guaranteed minimum; tests lower it)
+MAX_GROUPS = 65535
 #: work-group size of the 1-D passes
 LOCAL = 64
 
@@ -210,9 +212,9 @@ class _Replay:
         chunk = max(1, min(WEIGHT_CHUNK_BYTES, MAX_BUFFER_BYTES) // per_pilot)
         self.w_chunks = []  # per flow layer: [(k0, nk, buffer)]
         for f in range(n_f):
-            wf = sc.weights[f].reshape(n, n_k, 3)
+            wf = sc.weights[f].reshape(n, n_k, 3).transpose(1, 2, 0)  # (K, 3, N): pilot-major
             self.w_chunks.append([(k0, min(chunk, n_k - k0),
-                                   mk(np.ascontiguousarray(wf[:, k0:k0 + chunk]), what="pilot offsets"))
+                                   mk(np.ascontiguousarray(wf[k0:k0 + chunk]), what="pilot offsets"))
                                   for k0 in range(0, n_k, chunk)])
         self.n_chunks = max((len(c) for c in self.w_chunks), default=0)
         self.b_coeff = mk(reserve=4 * max(n_k, 1), what="coefficients")
@@ -259,11 +261,12 @@ class _Replay:
 
     # -- passes -----------------------------------------------------------------------------------
 
-    def _groups(self, count: int, local: int = LOCAL) -> int:
-        g = -(-count // local)
-        if g > 65535:
-            raise MinwarpError(f"GL runtime: {count} invocations exceed one dispatch; the image is too large")
-        return g
+    @staticmethod
+    def _grid(count: int, local: int = LOCAL) -> tuple[int, int]:
+        """(x, y) work groups covering ``count`` invocations (dispatch.glsl numbering)."""
+        g = max(1, -(-count // local))
+        gx = min(g, MAX_GROUPS)
+        return gx, -(-g // gx)
 
     def request(self, i: int):
         p, n = self.p_request, self.n
@@ -280,12 +283,12 @@ class _Replay:
             if not chunks:
                 p["u_root_only"].value, p["u_first"].value, p["u_k0"].value, p["u_nk"].value = 1, 1, 0, 0
                 self.b_root.bind_to_storage_buffer(1)  # unused
-                p.run(self._groups(n))
+                p.run(*self._grid(n))
                 continue
             for c, (k0, nk, buf) in enumerate(chunks):
                 buf.bind_to_storage_buffer(1)
                 p["u_root_only"].value, p["u_first"].value, p["u_k0"].value, p["u_nk"].value = 0, int(c == 0), k0, nk
-                p.run(self._groups(n))
+                p.run(*self._grid(n))
                 self.ctx.memory_barrier()
         self.ctx.memory_barrier()
         m = self.p_mag
@@ -293,7 +296,7 @@ class _Replay:
         self.b_cand.bind_to_storage_buffer(3)
         self.b_jac.bind_to_storage_buffer(5)
         m["u_w"].value, m["u_h"].value = self.w, self.h
-        m.run(self._groups(n), self.n_f)
+        m.run(*self._grid(n), self.n_f)
         self.ctx.memory_barrier()
 
     def search(self, parent_set, out_set, active: np.ndarray):
@@ -314,9 +317,10 @@ class _Replay:
                 continue
             prog["u_w"].value, prog["u_h"].value, prog["u_tile"].value = self.w, self.h, self.tile
             prog["u_n_tx"].value, prog["u_tile_offset"].value, prog["u_blocks"].value = n_tx, int(offset), blocks
+            prog["u_count"].value = int(count)
             if prog is self.p_search:
                 prog["u_radius"].value = self.radius
-            prog.run(self._groups(count * blocks, 1), self.n_f)
+            prog.run(*self._grid(count * blocks, 1), self.n_f)
         self.ctx.memory_barrier()
 
     def shade(self, nnf_set, light_w: np.ndarray):
@@ -333,7 +337,7 @@ class _Replay:
         self.b_pick.bind_to_storage_buffer(7)
         p = self.p_shade
         p["u_w"].value, p["u_h"].value = self.w, self.h
-        p.run(self._groups(self.n))
+        p.run(*self._grid(self.n))
         self.ctx.memory_barrier()
 
     def aggregate(self, outs: np.ndarray, vals: np.ndarray):

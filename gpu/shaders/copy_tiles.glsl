@@ -13,7 +13,7 @@ layout(std430, binding = 3) writeonly buffer OutDepth { float out_depth[]; };
 void main() {
     int x, y;
     if (!tile_pixel(x, y)) return;
-    int g = int(gl_WorkGroupID.y) * u_w * u_h + y * u_w + x;
+    int g = int(gl_WorkGroupID.z) * u_w * u_h + y * u_w + x;
     out_nnf[g] = parent_nnf[g];
     out_depth[g] = parent_depth[g];
 }

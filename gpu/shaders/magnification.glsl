@@ -4,6 +4,7 @@
 // and m = the larger |eigenvalue| clamped to [M_MIN_D, M_MAX_D]; m = 0 where invalid.
 // Double precision like the CPU executor (gpu/cpu.py _jacobian).
 #include "common.glsl"
+#include "dispatch.glsl"
 layout(local_size_x = LOCAL) in;
 
 layout(std430, binding = 2) readonly buffer Valid { int valid[]; };  // (F, N)
@@ -33,8 +34,8 @@ dvec2 difference(int base, int i, int i_f, int i_b, bool has_f, bool has_b, dvec
 
 void main() {
     int n = u_w * u_h;
-    int i = int(gl_GlobalInvocationID.x);
-    int f = int(gl_WorkGroupID.y);
+    int i = flat_invocation();
+    int f = int(gl_WorkGroupID.z);
     if (i >= n) return;
     int base = f * n;
     int y = i / u_w;

@@ -7,6 +7,7 @@
 // Double precision like the CPU executor. Defines: N_SURFACE, N_LIGHTS (>= 1 for the arrays),
 // N_LIGHTS_USED, LIT, SUBPIXEL, ZTOL_D, INV_PI_D.
 #include "common.glsl"
+#include "dispatch.glsl"
 layout(local_size_x = LOCAL) in;
 
 layout(std430, binding = 0) readonly buffer Cand { vec4 cand[]; };   // (F, N)
@@ -81,7 +82,7 @@ int tap(int base, int j) { return base + (j / 2) * u_w + (j % 2); }
 
 void main() {
     int n = u_w * u_h;
-    int i = int(gl_GlobalInvocationID.x);
+    int i = flat_invocation();
     if (i >= n) return;
     int y = i / u_w;
     int x = i - y * u_w;

@@ -380,6 +380,24 @@ def test_curved_flow_with_pilot_chunks_matches_the_cpu(gl_ctx, monkeypatch):
         GlExecutor(ctx=gl_ctx).replay(ldi, flow, plan)
 
 
+def test_two_dimensional_dispatch_of_large_images_matches_the_cpu(gl_ctx, monkeypatch):
+    """Images whose passes need more than 65535 work groups lay them out in (x, y); forced here
+    with 7 groups per row on a small image (tiles and pixels past the end are skipped)."""
+    monkeypatch.setattr(runtime, "MAX_GROUPS", 7)
+    assert runtime._Replay._grid(64 * 7 * 3 + 1) == (7, 4)
+    ldi, flow, plan = _curved_case(24, 40)
+    compare(gl_ctx, ldi, flow, plan)
+    h = w = 64
+    ldi, inside, bg, fg = square_scene(h, w, box=(8, 20, 6, 18), seed=5)
+    off = np.zeros((2, h, w, 3), np.float32)
+    off[0, ..., 0] = np.where(inside, 8.0, 0.0)
+    clusters = np.array([[0, 0, -1, 1], [0, 0, -1, 1], [2, 2, -1, 1], [2, 2, -1, 1]])
+    updates = np.zeros((4, 3), np.uint8)
+    updates[:, 0] = 1
+    compare(gl_ctx, ldi, linear_flow(TIME, ldi.depth, [off]),
+            chain_plan(TIME, np.arange(4) / 8.0, tile_size=16, clusters=clusters, updates=updates))
+
+
 def test_protocol_renderer_and_errors(gl_ctx):
     g = GlExecutor(ctx=gl_ctx)
     assert isinstance(g, ex.Executor) and g.name == "gl"
