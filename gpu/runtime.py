@@ -100,6 +100,7 @@ class GlExecutor:
         if search not in SEARCH_MODES:
             raise ValueError(f"search must be one of {SEARCH_MODES}, got {search!r}")
         self._ctx = ctx
+        self._owns_ctx = ctx is None
         self.search = search
         self.sort_layers = sort_layers
         self.subpixel = subpixel
@@ -166,6 +167,9 @@ class GlExecutor:
         for p in self._programs.values():
             p.release()
         self._programs.clear()
+        if self._owns_ctx and self._ctx is not None:
+            self._ctx.release()
+            self._ctx = None
 
 
 class _Replay:
