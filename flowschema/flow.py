@@ -100,6 +100,28 @@ def rbf_basis(s: np.ndarray, pilots: np.ndarray, a: float, degree: int, hinges=(
     return np.concatenate(cols, axis=1)
 
 
+def rbf_basis_gradient(s: np.ndarray, pilots: np.ndarray, a: float, degree: int, hinges=(), hinge_signs=None) -> np.ndarray:
+    """(n, n_d, K + P) float64: d/ds_d of every column of :func:`rbf_basis` at samples (n, n_d).
+
+    IMQ: ``d phi_i / d s_d = -(s_d - p_id) (r_i^2 + a^2)^(-3/2)``; polynomial: 0 for the constant,
+    ``delta_de`` for ``s_e``; hinge ``|s_t - v|``: ``sign(s_t - v)`` in its dimension (0 exactly
+    at the kink, the mean of the one-sided derivatives) unless ``hinge_signs`` (n, n_hinges) of
+    +-1 picks a side.
+    """
+    s = np.atleast_2d(np.asarray(s, np.float64))
+    n, n_d = s.shape
+    diff = s[:, None, :] - pilots[None, :, :]  # (n, K, n_d)
+    phi3 = (np.sum(diff * diff, axis=-1) + a * a) ** -1.5  # (n, K)
+    dphi = -np.swapaxes(diff, 1, 2) * phi3[:, None, :]  # (n, n_d, K)
+    if degree == 0:
+        return dphi
+    dpoly = np.zeros((n, n_d, 1 + n_d + len(hinges)))
+    dpoly[:, np.arange(n_d), 1 + np.arange(n_d)] = 1.0
+    for h, (d, v) in enumerate(hinges):
+        dpoly[:, d, 1 + n_d + h] = np.sign(s[:, d] - v) if hinge_signs is None else hinge_signs[:, h]
+    return np.concatenate([dphi, dpoly], axis=2)
+
+
 def system_matrix(pilots: np.ndarray, a: float, poly_degree: int, hinges=()) -> np.ndarray:
     """(K + P, K + P) float64 augmented RBF system ``[[Phi, Q], [Q^T, 0]]`` (P = 0 or 1 + n_d + hinges)."""
     if poly_degree not in (0, 1):
@@ -168,6 +190,22 @@ class CardinalBasis:
         out[rows] = 0.0
         out[rows, np.nonzero(self.keep)[0][cols]] = 1.0
         return out
+
+    def coefficient_gradients(self, s: np.ndarray) -> np.ndarray:
+        """(n, n_d, K) float64 ``d c_i / d s_d`` at samples (n, n_d), the same solve as
+        :meth:`coefficients` applied to :func:`rbf_basis_gradient` (hinges: ``sign(s_t - v)``)."""
+        s = np.atleast_2d(np.asarray(s, np.float64))
+        n, n_d = s.shape
+        used = self.pilots[self.keep]
+        dbeta = rbf_basis_gradient(s, used, self.kernel_scale, self.poly_degree, self.hinges)
+        rows = dbeta.reshape(n * n_d, -1)  # M is symmetric: dc = M^-1 dbeta, as in coefficients
+        k = self.rank
+        z = scipy.linalg.solve_triangular(self.r[:k, :k], self.q.T[:k] @ rows.T)
+        x = np.zeros((self.q.shape[0], rows.shape[0]))
+        x[self.perm[:k]] = z
+        out = np.zeros((rows.shape[0], self.pilots.shape[0]))
+        out[:, self.keep] = x[: used.shape[0]].T
+        return out.reshape(n, n_d, -1)
 
 
 def _distinct(pilots: np.ndarray, tol: float) -> np.ndarray:
