@@ -116,7 +116,7 @@ def make_plan(
         (warn or _warn)(f"plan: {n_s} samples with connection sampling > --max-samples {max_samples}: "
                         f"raised --p to {p_used:.3g}")
     tile_b = bnd.tile_b * (p / p_used)
-    aabbs = tiles.flow_aabbs(flow)
+    aabbs = tiles.flow_aabbs(flow, tile)
     b_tilde = tiles.inverse_tile_bounds(aabbs, tile_b, tile)
     tile_clusters, cluster_bounds = tiles.cluster_tiles(b_tilde, clusters, seed)
     updates, _ = tiles.cluster_updates(trav.samples, trav.parent, cluster_bounds)
