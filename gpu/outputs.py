@@ -1,0 +1,433 @@
+"""Output writers: the executors' images as the files a compositor, a viewer or a display reads.
+
+:func:`write_outputs` takes the executor result ``{output name: (H, W, 4) float32 RGBA}`` and
+the plan's :class:`~flowschema.plan.OutputSpec` tuple and writes the layout their kinds ask
+for (DESIGN.md "Images"). ``path`` is the main target, ``BASE.exr``; other files go beside it.
+
+Layout
+    ``single`` (``beauty``)
+        ``BASE.exr`` (scene-linear float32 RGBA, ZIP, ``oiio:ColorSpace = lin_rec709_scene``)
+        and the sRGB preview ``BASE.png``. Several ``single`` outputs (only in hand-made plans)
+        become ``BASE.<name>.exr`` / ``.png`` each.
+    ``stereo`` (``left``, ``right``)
+        ONE multi-view EXR at ``BASE.exr`` in the *multi-part* convention that the OpenEXR
+        multi-view document prefers (and Nuke, RV and OpenImageIO read): part 0 is ``left``
+        (the default view), part 1 ``right``; each part is named after its view, carries the
+        ``view`` attribute and plain ``R G B A`` channels, and no ``multiView`` attribute (the
+        document forbids mixing the two conventions). OpenImageIO sees the views as subimages
+        0 and 1 with ``spec['view']``. Preview: ``BASE.png``, side by side, left eye on the
+        left (parallel viewing). With a ``single`` output too, the pair goes to
+        ``BASE.stereo.exr`` / ``.png`` instead.
+    ``lightfield`` (``view_<i>_<j>``, i < n along ``view_u``, j < m along ``view_v``)
+        One EXR per view, ``BASE.view_<i>_<j>.exr``, and a quilt ``BASE.quilt.png``: n columns
+        by m rows of tiles in the standard (Looking Glass) quilt order, view index
+        ``k = j * n + i`` filling rows left to right starting at the **bottom-left** tile and
+        moving up: view (i, j) is at column i, row j counted from the bottom of the image
+        (``view_u`` left to right, ``view_v`` bottom to top). The tiles are the sRGB previews
+        of the views; the PNG carries ``minwarp:quilt = "<n>x<m>"`` and ``minwarp:quilt_order``.
+    ``upsample`` (``frame_<j:04d>``) and any output with a ``frame`` param
+        A frame sequence, frame j numbered ``first_frame + j`` (1-based by default) with ``####``
+        padding (or as many digits as there are ``#``): ``BASE.0001.exr`` + ``BASE.0001.png``,
+        ... If ``path`` already holds a run of ``#``, the number replaces it there
+        (``shot_####.exr`` → ``shot_0001.exr``). Combined with views, each kind keeps its layout
+        per frame: a stereo sequence is one multi-view EXR per frame (``BASE.0001.exr`` with
+        views left / right, or ``BASE.stereo.0001.exr`` next to a single sequence); a light
+        field sequence is one sequence per view name, ``BASE.view_<i>_<j>.0001.exr``, and a quilt
+        per frame ``BASE.quilt.0001.png``. The qualifier goes right before the frame number:
+        ``PREFIX####SUFFIX`` → ``PREFIX<q>.####SUFFIX`` (a ``.`` is put between when the prefix
+        does not end in ``.``, ``_`` or ``-``).
+
+Pixels and metadata
+    EXR pixels are the input, bit for bit (float32). ``premultiplied`` says how the input RGB
+    relates to alpha: the executors return straight RGB by default (alpha = coverage), so the
+    default is ``False``; for compositor-standard associated alpha, run the executor with
+    ``premultiplied=True`` and pass ``premultiplied=True`` here. The EXR header says which in
+    ``minwarp:alpha`` (``straight`` | ``premultiplied``), with ``minwarp:output``,
+    ``minwarp:kind``, ``minwarp:params`` (JSON) and every ``metadata`` item as a string
+    attribute ``minwarp:<key>`` (keys already starting with ``minwarp:`` are kept; non-string
+    values are JSON-encoded). PNG previews show the image over black: ``srgb(rgb * a)`` for
+    straight input, ``srgb(rgb)`` for premultiplied, 8-bit, clamped.
+
+Atomicity
+    Every file is first written under a hidden temporary name beside its target (through
+    :func:`flowschema.images.write_exr` / ``write_png`` / :func:`flowschema.exr_io.atomic_write`)
+    and only when all of them exist are they renamed into place. An exception before that
+    removes the temporary files (existing outputs stay untouched); one during the renames
+    removes the files this call already put in place. Bad input (a missing image, a wrong
+    shape, an unusable path) raises :class:`~usd_plugin.errors.MinwarpError` before anything is
+    written.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import secrets
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import OpenImageIO as oiio
+
+from flowschema.exr_io import atomic_write
+from flowschema.images import LINEAR_COLORSPACE, preview_path, srgb_encode, write_exr, write_png
+from flowschema.plan import OutputSpec
+from usd_plugin.errors import MinwarpError
+
+KINDS = ("single", "stereo", "lightfield", "upsample")
+STEREO_VIEWS = ("left", "right")
+QUILT_ORDER = "row-major from the bottom-left tile: view (i, j) at column i, row j from the bottom"
+
+_FRAME_RE = re.compile(r"^(?:(.*)_)?frame_(\d+)$")
+_VIEW_RE = re.compile(r"^view_(\d+)_(\d+)$")
+_HASHES = re.compile(r"#+")
+
+
+# ----------------------------------------------------------------------------- public API
+
+
+def write_outputs(path, images: dict[str, np.ndarray], outputs: tuple[OutputSpec, ...],
+                  metadata: dict | None = None, *, premultiplied: bool = False,
+                  first_frame: int = 1) -> list[Path]:
+    """Write ``images`` in the layout of ``outputs`` (module doc); the files written, in order.
+
+    Raises :class:`MinwarpError` for a missing image, a wrong shape, unknown kinds, an
+    incomplete stereo pair or light-field grid, and a bad ``path``; nothing is left behind.
+    """
+    outputs = tuple(outputs)
+    if not outputs:
+        raise MinwarpError("write_outputs: the plan has no outputs")
+    target = _check_path(path)
+    pixels = _check_images(images, outputs)
+    groups = _group(outputs)
+    meta = _meta_strings(metadata)
+    alpha = "premultiplied" if premultiplied else "straight"
+    has_single = any(g[0] == "single" for g in groups)
+    sequence = any(g[1] is not None for g in groups)
+    names = _Names(target, sequence, first_frame)
+
+    jobs: list[tuple[Path, object]] = []  # (final path, write(tmp) callable)
+    for kind, frame, specs in groups:
+        def header(spec: OutputSpec) -> dict[str, str]:
+            return {**meta, "minwarp:output": spec.name, "minwarp:kind": spec.kind,
+                    "minwarp:params": json.dumps(spec.params, sort_keys=True, default=str),
+                    "minwarp:alpha": alpha}
+
+        if kind == "single":
+            for spec in specs:
+                q = spec.name if len(specs) > 1 else None
+                exr = names.file(q, frame, ".exr")
+                jobs.append((exr, _exr_job(pixels[spec.name], header(spec))))
+                jobs.append((preview_path(exr), _png_job(_over_black(pixels[spec.name], premultiplied))))
+        elif kind == "stereo":
+            views = specs
+            exr = names.file("stereo" if has_single else None, frame, ".exr")
+            jobs.append((exr, _multiview_job([(v, pixels[s.name], header(s)) for v, s in views])))
+            sbs = np.concatenate([_over_black(pixels[s.name], premultiplied) for _, s in views], axis=1)
+            jobs.append((preview_path(exr), _png_job(sbs)))
+        else:  # lightfield
+            (n, m), cells = specs
+            for (i, j), spec in sorted(cells.items(), key=lambda c: (c[0][1], c[0][0])):
+                exr = names.file(f"view_{i}_{j}", frame, ".exr")
+                jobs.append((exr, _exr_job(pixels[spec.name], header(spec))))
+            quilt = quilt_image({ij: _over_black(pixels[s.name], premultiplied) for ij, s in cells.items()}, n, m)
+            jobs.append((names.file("quilt", frame, ".png"),
+                         _png_job(quilt, {"minwarp:quilt": f"{n}x{m}", "minwarp:quilt_order": QUILT_ORDER})))
+
+    finals = [p for p, _ in jobs]
+    if len(set(finals)) != len(finals):
+        raise MinwarpError(f"{target}: outputs {', '.join(o.name for o in outputs)} map to the same file")
+    return _commit(jobs)
+
+
+def quilt_image(tiles: dict[tuple[int, int], np.ndarray], n: int, m: int) -> np.ndarray:
+    """Tile ``{(i, j): (H, W, C)}`` into an (m H, n W, C) quilt: (i, j) at column i, row j from the
+    bottom (bottom-left first, the Looking Glass order)."""
+    h, w, c = next(iter(tiles.values())).shape
+    out = np.zeros((m * h, n * w, c), next(iter(tiles.values())).dtype)
+    for (i, j), tile in tiles.items():
+        row = m - 1 - j
+        out[row * h:(row + 1) * h, i * w:(i + 1) * w] = tile
+    return out
+
+
+def quilt_tile(quilt: np.ndarray, i: int, j: int, n: int, m: int) -> np.ndarray:
+    """The tile of view (i, j) in an n x m quilt (inverse of :func:`quilt_image`)."""
+    h, w = quilt.shape[0] // m, quilt.shape[1] // n
+    row = m - 1 - j
+    return quilt[row * h:(row + 1) * h, i * w:(i + 1) * w]
+
+
+# ----------------------------------------------------------------------------- checks & grouping
+
+
+def _check_path(path) -> Path:
+    if path is None or str(path) == "":
+        raise MinwarpError("write_outputs: no output path")
+    p = Path(path)
+    if p.suffix.lower() != ".exr":
+        raise MinwarpError(f"{p}: the output path must end in .exr")
+    if "#" in str(p.parent):
+        raise MinwarpError(f"{p}: '#' frame padding belongs in the file name, not the folder")
+    if len(_HASHES.findall(p.name)) > 1:
+        raise MinwarpError(f"{p}: more than one run of '#' in the file name")
+    if p.is_dir():
+        raise MinwarpError(f"{p}: is a folder")
+    for parent in p.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise MinwarpError(f"{p}: {parent} is not a folder")
+            if not os.access(parent, os.W_OK | os.X_OK):
+                raise MinwarpError(f"{p}: folder {parent} is not writable")
+            break
+    return p
+
+
+def _check_images(images: dict, outputs: tuple[OutputSpec, ...]) -> dict[str, np.ndarray]:
+    if not isinstance(images, dict):
+        raise MinwarpError(f"write_outputs: images must be a dict of output name -> RGBA, got {type(images).__name__}")
+    out: dict[str, np.ndarray] = {}
+    shape = None
+    for spec in outputs:
+        if spec.name not in images:
+            have = ", ".join(sorted(map(str, images))) or "none"
+            raise MinwarpError(f"output '{spec.name}': no image for it (images: {have})")
+        try:
+            arr = np.asarray(images[spec.name])
+        except Exception as err:
+            raise MinwarpError(f"output '{spec.name}': not an array ({err})") from None
+        if arr.ndim != 3 or arr.shape[2] != 4 or arr.shape[0] < 1 or arr.shape[1] < 1:
+            raise MinwarpError(f"output '{spec.name}': image shape {arr.shape}, expected (H, W, 4) RGBA")
+        if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
+            raise MinwarpError(f"output '{spec.name}': dtype {arr.dtype} is not numeric")
+        if shape is None:
+            shape = arr.shape
+        elif arr.shape != shape:
+            raise MinwarpError(f"output '{spec.name}': image shape {arr.shape} differs from {shape} of the others")
+        out[spec.name] = np.ascontiguousarray(arr, np.float32)
+    return out
+
+
+def _frame_of(spec: OutputSpec) -> tuple[int | None, str]:
+    """(0-based frame or None, view name without the frame suffix)."""
+    m = _FRAME_RE.match(spec.name)
+    frame = spec.params.get("frame") if isinstance(spec.params, dict) else None
+    base = (m.group(1) or "") if m else spec.name
+    if frame is None and m and (spec.kind == "upsample" or "frames" in spec.params):
+        frame = int(m.group(2))
+    if frame is None and spec.kind == "upsample":
+        raise MinwarpError(f"output '{spec.name}': an upsample output needs a 'frame' param or a frame_<j> name")
+    if frame is not None:
+        try:
+            frame = int(frame)
+        except (TypeError, ValueError):
+            raise MinwarpError(f"output '{spec.name}': frame {frame!r} is not an integer") from None
+        if frame < 0:
+            raise MinwarpError(f"output '{spec.name}': negative frame {frame}")
+    return frame, base
+
+
+def _group(outputs: tuple[OutputSpec, ...]) -> list:
+    """[(kind, frame, payload)] in writing order (frame, then single / stereo / lightfield).
+
+    single: payload = [OutputSpec]; stereo: [(view, OutputSpec)] left first;
+    lightfield: ((n, m), {(i, j): OutputSpec})."""
+    seen: set[str] = set()
+    buckets: dict[tuple[str, int | None], list] = {}
+    for spec in outputs:
+        if spec.kind not in KINDS:
+            raise MinwarpError(f"output '{spec.name}': unknown kind '{spec.kind}' (expected {', '.join(KINDS)})")
+        if spec.name in seen:
+            raise MinwarpError(f"output '{spec.name}' appears twice")
+        seen.add(spec.name)
+        frame, base = _frame_of(spec)
+        kind = "single" if spec.kind == "upsample" else spec.kind
+        buckets.setdefault((kind, frame), []).append((base, spec))
+    order = {"single": 0, "stereo": 1, "lightfield": 2}
+    groups = []
+    for (kind, frame) in sorted(buckets, key=lambda kf: (-1 if kf[1] is None else kf[1], order[kf[0]])):
+        items = buckets[(kind, frame)]
+        if kind == "single":
+            groups.append((kind, frame, [s for _, s in items]))
+        elif kind == "stereo":
+            views = {}
+            for base, s in items:
+                view = str(s.params.get("eye", base))
+                if view not in STEREO_VIEWS or view in views:
+                    raise MinwarpError(f"output '{s.name}': stereo view '{view}' is not one of left, right or repeats")
+                views[view] = s
+            missing = [v for v in STEREO_VIEWS if v not in views]
+            if missing:
+                raise MinwarpError(f"stereo outputs{_at(frame)}: no '{missing[0]}' view (a stereo file needs left and right)")
+            groups.append((kind, frame, [(v, views[v]) for v in STEREO_VIEWS]))
+        else:
+            cells: dict[tuple[int, int], OutputSpec] = {}
+            n = m = 0
+            for base, s in items:
+                mm = _VIEW_RE.match(base)
+                try:
+                    i = int(s.params["i"]) if "i" in s.params else int(mm.group(1))
+                    j = int(s.params["j"]) if "j" in s.params else int(mm.group(2))
+                except (AttributeError, TypeError, ValueError):
+                    raise MinwarpError(f"output '{s.name}': a light-field view needs params i, j or a view_<i>_<j> name") from None
+                if (i, j) in cells:
+                    raise MinwarpError(f"output '{s.name}': light-field view ({i}, {j}) appears twice{_at(frame)}")
+                cells[(i, j)] = s
+                n = max(n, int(s.params.get("n", 0)), i + 1)
+                m = max(m, int(s.params.get("m", 0)), j + 1)
+            missing = [(i, j) for j in range(m) for i in range(n) if (i, j) not in cells]
+            if missing:
+                raise MinwarpError(f"light-field outputs{_at(frame)}: view_{missing[0][0]}_{missing[0][1]} is missing "
+                                   f"from the {n}x{m} grid")
+            groups.append((kind, frame, ((n, m), cells)))
+    return groups
+
+
+def _at(frame) -> str:
+    return "" if frame is None else f" of frame {frame}"
+
+
+def _meta_strings(metadata: dict | None) -> dict[str, str]:
+    out = {}
+    for k, v in (metadata or {}).items():
+        key = str(k) if str(k).startswith("minwarp:") else f"minwarp:{k}"
+        out[key] = v if isinstance(v, str) else json.dumps(v, sort_keys=True, default=str)
+    return out
+
+
+@dataclass
+class _Names:
+    """File names from the target: qualifier ``q`` (view / 'stereo' / 'quilt') and frame."""
+
+    target: Path
+    sequence: bool
+    first_frame: int
+
+    def file(self, q: str | None, frame: int | None, suffix: str) -> Path:
+        name = self.target.name
+        stem = name[: -len(self.target.suffix)]
+        hashes = _HASHES.search(stem)
+        if frame is None:
+            if hashes:
+                raise MinwarpError(f"{self.target}: '#' frame padding in the path, but the outputs are not a frame sequence")
+            return self.target.with_name(stem + (f".{q}" if q else "") + suffix)
+        if hashes is None:
+            prefix, width, rest = stem + ".", 4, ""
+        else:
+            prefix, width, rest = stem[: hashes.start()], hashes.end() - hashes.start(), stem[hashes.end():]
+        if q:
+            sep = "" if (not prefix or prefix[-1] in "._-") else "."
+            prefix = f"{prefix}{sep}{q}."
+        number = self.first_frame + frame
+        if number < 0:
+            raise MinwarpError(f"{self.target}: frame number {number} is negative")
+        return self.target.with_name(f"{prefix}{number:0{width}d}{rest}{suffix}")
+
+
+# ----------------------------------------------------------------------------- writing
+
+
+def _over_black(rgba: np.ndarray, premultiplied: bool) -> np.ndarray:
+    """RGBA whose RGB is the image composited over black (what the PNG previews show)."""
+    if premultiplied:
+        return rgba
+    out = rgba.astype(np.float64)
+    out[..., :3] *= out[..., 3:4]
+    return out
+
+
+def _exr_job(rgba: np.ndarray, header: dict[str, str]):
+    return lambda tmp: write_exr(tmp, rgba, header)
+
+
+def _png_job(rgba: np.ndarray, attrs: dict[str, str] | None = None):
+    if not attrs:
+        return lambda tmp: write_png(tmp, rgba)
+
+    def write(tmp: Path) -> None:
+        px = np.round(srgb_encode(np.asarray(rgba, np.float64)[..., :3]) * 255.0).astype(np.uint8)
+        spec = oiio.ImageSpec(px.shape[1], px.shape[0], 3, oiio.UINT8)
+        spec.attribute("oiio:ColorSpace", "srgb_rec709_scene")
+        for k, v in attrs.items():
+            spec.attribute(k, v)
+        _oiio_write(tmp, [spec], [px])
+
+    return write
+
+
+def _multiview_job(views: list[tuple[str, np.ndarray, dict[str, str]]]):
+    """Multi-part multi-view EXR: one part per view, ``view`` attribute, R G B A channels."""
+
+    def write(tmp: Path) -> None:
+        specs = []
+        for view, rgba, header in views:
+            h, w, _ = rgba.shape
+            spec = oiio.ImageSpec(w, h, 4, oiio.FLOAT)
+            spec.channelnames = ("R", "G", "B", "A")
+            spec.alpha_channel = 3
+            spec.attribute("compression", "zip")
+            spec.attribute("oiio:ColorSpace", LINEAR_COLORSPACE)
+            spec.attribute("oiio:subimagename", view)
+            spec.attribute("view", view)
+            for k, v in header.items():
+                spec.attribute(k, str(v))
+            specs.append(spec)
+        _oiio_write(tmp, specs, [np.ascontiguousarray(v[1], np.float32) for v in views])
+
+    return write
+
+
+def _oiio_write(path: Path, specs: list, pixels: list[np.ndarray]) -> None:
+    def write(tmp: Path) -> None:
+        out = oiio.ImageOutput.create(str(tmp))
+        if out is None:
+            raise MinwarpError(f"{path}: cannot write image ({oiio.geterror()})")
+        try:
+            for k, (spec, px) in enumerate(zip(specs, pixels)):
+                ok = out.open(str(tmp), specs) if k == 0 and len(specs) > 1 else (
+                    out.open(str(tmp), spec) if k == 0 else out.open(str(tmp), spec, "AppendSubimage"))
+                if not ok or not out.write_image(px):
+                    raise MinwarpError(f"{path}: cannot write image ({out.geterror()})")
+        finally:
+            out.close()
+
+    atomic_write(path, write)
+
+
+def _temp_name(final: Path, token: str) -> Path:
+    return final.with_name(f".{final.name}.part-{token}{final.suffix}")
+
+
+def _commit(jobs: list[tuple[Path, object]]) -> list[Path]:
+    """Write every job to a temporary name, then rename them all; all or nothing."""
+    token = secrets.token_hex(4)
+    staged: list[tuple[Path, Path]] = []
+    placed: list[Path] = []
+    try:
+        for final, write in jobs:
+            tmp = _temp_name(final, token)
+            staged.append((tmp, final))
+            write(tmp)
+        for tmp, final in staged:
+            if final.is_dir():
+                raise MinwarpError(f"{final}: is a folder")
+            os.replace(tmp, final)
+            placed.append(final)
+    except BaseException as err:
+        for p in placed:
+            _unlink(p)
+        for tmp, _ in staged:
+            _unlink(tmp)
+        if isinstance(err, OSError):
+            raise MinwarpError(f"{getattr(err, 'filename', None) or jobs[0][0]}: cannot write output "
+                               f"({err.strerror or err})") from None
+        raise
+    return placed
+
+
+def _unlink(p: Path) -> None:
+    try:
+        os.unlink(p)
+    except OSError:
+        pass
