@@ -124,6 +124,8 @@ def cmd_flow(args) -> int:
     t1 = time.perf_counter()
     ldi = render_ldi(snap, width, height, args.layers, args.shading, shot.frame, str(args.scene), seed=args.seed)
     t2 = time.perf_counter()
+    from tools.bake import default_baseline
+
     baseline = args.baseline if args.baseline is not None else default_baseline(ldi.camera)
     ctx = FlowContext(shot, effects.shutter, baseline=(baseline, baseline))
     shadow_layers = _shadow_layers(ldi) if effects.shadows else []
@@ -173,6 +175,52 @@ def cmd_plan(args) -> int:
     return 0
 
 
+def _bake_settings(args):
+    from tools.bake import BakeSettings
+
+    return BakeSettings(
+        camera=args.camera, frame=args.frame, res=args.res, effects=args.effects, outputs=args.outputs, p=args.p,
+        pilots=args.pilots, layers=args.layers, fstop=args.fstop, focus_distance=args.focus_distance,
+        shading=args.shading, seed=args.seed, tile=args.tile, clusters=args.clusters, shutter=args.shutter,
+        max_samples=args.max_samples, raise_p=args.raise_p, baseline=args.baseline, precision=args.precision,
+    )
+
+
+def cmd_bake(args) -> int:
+    """LDI, flow model and plan in one go, written beside the untouched scene."""
+    from tools.bake import bake
+
+    out = _output_path(args.output, (".usdc", ".usda", ".usd", ".usdz"))
+    bake(args.scene, out, _bake_settings(args), log=_log)
+    return 0
+
+
+def cmd_replay(args) -> int:
+    """Execute a plan file and write its outputs (EXR + PNG previews)."""
+    from tools.bake import replay
+
+    out = _output_path(args.output, (".exr",))
+    replay(args.plan, out, args.backend, args.progressive, log=_log)
+    return 0
+
+
+def cmd_render(args) -> int:
+    """bake + replay: the main job. The plan is kept beside the output (``out.plan.usdc``)."""
+    from tools.bake import bake, replay
+
+    out = _output_path(args.output, (".exr",))
+    plan_path = out.with_name(out.stem.replace("####", "") .rstrip(".") + ".plan.usdc")
+    t = time.perf_counter()
+    bake(args.scene, plan_path, _bake_settings(args), log=_log)
+    replay(plan_path, out, args.backend, args.progressive, log=_log)
+    _log(f"render: {out} in {time.perf_counter() - t:.2f} s")
+    return 0
+
+
+def _log(message: str) -> None:
+    print(message, flush=True)
+
+
 def cmd_info(args) -> int:
     """What a minwarp file holds (plan / flow layer, or LDI EXR), as text or JSON."""
     import json
@@ -216,12 +264,6 @@ def describe_file(path: Path) -> dict:
     from flowschema import usd_io
 
     return usd_io.info(path)
-
-
-def default_baseline(camera) -> float:
-    """Stereo / light-field baseline in scene units: 1/30 of the focus distance (the stereographers'
-    1/30 rule), or of 100 scene units when the camera has no focus distance."""
-    return (camera.focus_distance if camera.focus_distance > 0.0 else 100.0) / 30.0
 
 
 def _shadow_layers(ldi):
@@ -274,6 +316,23 @@ def _parser() -> argparse.ArgumentParser:
     plan.add_argument("-o", "--output", type=Path, required=True, metavar="PATH", help="plan layer (.usdc)")
     plan.set_defaults(func=cmd_plan)
 
+    bake = sub.add_parser("bake", help="LDI + flow model + plan in one go (.usdc)")
+    _shot_args(bake)
+    _bake_args(bake)
+    bake.set_defaults(func=cmd_bake)
+
+    replay = sub.add_parser("replay", help="execute a plan file and write its outputs")
+    replay.add_argument("plan", type=Path, metavar="PLAN", help="plan layer written by minwarp plan / bake")
+    _replay_args(replay)
+    replay.add_argument("-o", "--output", type=Path, required=True, metavar="PATH", help="output image (.exr)")
+    replay.set_defaults(func=cmd_replay)
+
+    render = sub.add_parser("render", help="bake + replay: the main job")
+    _shot_args(render)
+    _bake_args(render)
+    _replay_args(render)
+    render.set_defaults(func=cmd_render)
+
     info = sub.add_parser("info", help="what a minwarp file holds")
     info.add_argument("file", type=Path, metavar="FILE", help="plan / flow layer (.usd*) or LDI (.exr)")
     info.add_argument("--json", action="store_true", help="print JSON (stable keys for scripts)")
@@ -289,6 +348,28 @@ def _shot_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--shading", choices=("lit", "albedo"), default="lit", help="lit (default) or albedo")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("-o", "--output", type=Path, required=True, metavar="PATH", help="output file")
+
+
+def _bake_args(p: argparse.ArgumentParser) -> None:
+    _effect_args(p)
+    p.add_argument("--outputs", default="single", help="single | stereo | lightfield:NxM | upsample:K (comma list)")
+    p.add_argument("--p", type=float, default=1.0, help="largest pixel motion per warp (default 1)")
+    p.add_argument("--pilots", type=int, default=12, help="pilot samples K besides s = 0 (default 12)")
+    p.add_argument("--layers", type=_positive_int, default=4, help="most LDI layers (default 4)")
+    p.add_argument("--tile", type=int, default=16, help="tile size in pixels, a power of two (default 16)")
+    p.add_argument("--clusters", type=int, default=20, help="k-means tile clusters (default 20)")
+    p.add_argument("--shutter", choices=("box", "tent"), default="box", help="shutter filter (default box)")
+    p.add_argument("--max-samples", type=int, default=None, help="sample budget (default 200000)")
+    p.add_argument("--raise-p", action="store_true", help="raise --p to fit --max-samples instead of failing")
+    p.add_argument("--baseline", type=float, default=None, help="view baseline in scene units (default focusDistance / 30)")
+    p.add_argument("--precision", choices=("half", "float"), default="half", help="EXR type of the flow data")
+
+
+def _replay_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--backend", choices=("auto", "gl", "cpu"), default="auto",
+                   help="gl (moderngl EGL), cpu (numba), auto: gl on a hardware GPU, else cpu")
+    p.add_argument("--progressive", type=float, default=1.0,
+                   help="replay this fraction of the traversal (a valid preview; default 1)")
 
 
 def _effect_args(p: argparse.ArgumentParser) -> None:

@@ -1,0 +1,155 @@
+"""Bake and replay: the main job (DESIGN.md pipeline), as library calls the commands share.
+
+``bake`` goes from a USD shot to a plan file (root LDI → flow model → plan, written beside the
+untouched scene); ``replay`` executes a plan file with the GL runtime or the CPU executor and
+writes the outputs. Both return the seconds of each stage, for the progress lines and the
+benchmark.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from usd_plugin.errors import MinwarpError
+
+BACKENDS = ("auto", "gl", "cpu")
+
+
+@dataclass
+class BakeSettings:
+    """What ``minwarp bake`` takes besides the scene (see the command's help for units)."""
+
+    camera: str | None = None
+    frame: float | None = None
+    res: tuple[int, int] = (256, 256)
+    effects: str = "auto"
+    outputs: str = "single"
+    p: float = 1.0
+    pilots: int = 12
+    layers: int = 4
+    fstop: float | None = None
+    focus_distance: float | None = None
+    shading: str = "lit"
+    seed: int = 0
+    tile: int = 16
+    clusters: int = 20
+    shutter: str = "box"
+    max_samples: int | None = None
+    raise_p: bool = False
+    baseline: float | None = None
+    precision: str = "half"
+    extra: dict = field(default_factory=dict)
+
+
+def bake(scene_path, out_path, settings: BakeSettings, log=print) -> dict[str, float]:
+    """Scene → plan file at ``out_path``; returns seconds per stage (load, shading, flow, planning, write)."""
+    from flowschema import usd_io
+    from planner.aggregation import output_views
+    from planner.domain import build_domain
+    from planner.effects import resolve_effects
+    from planner.flow.compose import FlowContext
+    from planner.flow.shadow import shadow_layers_needed
+    from planner.flowmodel import build_flow_model
+    from planner.ldi import render_ldi
+    from planner.plan import DEFAULT_MAX_SAMPLES, make_plan
+    from tools.shot import Shot
+
+    s = settings
+    seconds: dict[str, float] = {}
+    t = time.perf_counter()
+    shot = Shot.open(scene_path, s.camera, s.frame, s.fstop, s.focus_distance)
+    for w in shot.scene.warnings:
+        log(f"minwarp: warning: {w}")
+    effects = resolve_effects(shot, shot.camera, shot.frame, s.effects, s.shading)
+    domain = build_domain(effects, output_views(s.outputs))
+    snap = shot.snapshot(effects.root_time)
+    seconds["load"], t = time.perf_counter() - t, time.perf_counter()
+    width, height = s.res
+    ldi = render_ldi(snap, width, height, s.layers, s.shading, shot.frame, str(scene_path), seed=s.seed)
+    seconds["shading"], t = time.perf_counter() - t, time.perf_counter()
+    baseline = s.baseline if s.baseline is not None else default_baseline(ldi.camera)
+    ctx = FlowContext(shot, effects.shutter, baseline=(baseline, baseline))
+    shadows = shadow_layers_needed(ldi, domain) if effects.shadows else []
+    model = build_flow_model(ldi, domain, ctx, s.pilots, shadow_layers=shadows).model
+    seconds["flow"], t = time.perf_counter() - t, time.perf_counter()
+    plan = make_plan(
+        model, p=s.p, tile=s.tile, clusters=s.clusters, outputs=s.outputs,
+        max_samples=DEFAULT_MAX_SAMPLES if s.max_samples is None else s.max_samples,
+        raise_p=s.raise_p, seed=s.seed, shutter=s.shutter, warn=lambda m: log(f"minwarp: warning: {m}"),
+    )
+    seconds["planning"], t = time.perf_counter() - t, time.perf_counter()
+    usd_io.write_plan(out_path, ldi, model, plan, scene_path, precision=s.precision)
+    seconds["write"] = time.perf_counter() - t
+    log(
+        f"bake: {Path(out_path)}: domain [{', '.join(domain.names) or 'none'}], n_s {plan.n_samples}, "
+        f"{len(model.layer_sources)} flow layers, {100 * plan.skipped_tile_fraction:.0f} % tiles skipped | "
+        + ", ".join(f"{k} {v:.2f} s" for k, v in seconds.items())
+    )
+    return seconds
+
+
+def make_executor(backend: str):
+    """An executor for ``backend`` ('auto': GL on a hardware GPU, else the CPU executor)."""
+    if backend not in BACKENDS:
+        raise MinwarpError(f"--backend {backend!r}: expected one of {', '.join(BACKENDS)}")
+    if backend in ("gl", "auto"):
+        from gpu.context import create_context, is_software
+
+        try:
+            ctx = create_context()
+        except MinwarpError:
+            if backend == "gl":
+                raise
+            ctx = None
+        if ctx is not None and (backend == "gl" or not is_software(ctx)):
+            from gpu.runtime import GlExecutor
+
+            return GlExecutor(ctx, premultiplied=True)
+        if ctx is not None:
+            ctx.release()
+    from gpu.cpu import CpuExecutor
+
+    return CpuExecutor(premultiplied=True)
+
+
+def replay(plan_path, out_path, backend: str = "auto", progressive: float = 1.0, log=print):
+    """Plan file → output images at ``out_path``; returns (seconds per stage, stats, files)."""
+    from flowschema import usd_io
+    from gpu.outputs import write_outputs
+
+    if not 0.0 < progressive <= 1.0:
+        raise MinwarpError(f"--progressive {progressive}: must be in (0, 1]")
+    seconds: dict[str, float] = {}
+    t = time.perf_counter()
+    ldi, flow, plan, meta = usd_io.read_plan(plan_path)
+    seconds["read"], t = time.perf_counter() - t, time.perf_counter()
+    executor = make_executor(backend)
+    stats: dict = {}
+    try:
+        images = executor.replay(ldi, flow, plan, progressive=progressive, stats=stats)
+    finally:
+        release = getattr(executor, "release", None)
+        if release:
+            release()
+    seconds["replay"], t = time.perf_counter() - t, time.perf_counter()
+    files = write_outputs(out_path, images, plan.outputs, premultiplied=True, metadata={
+        "minwarp:plan": str(plan_path), "minwarp:backend": executor.name, "minwarp:samples": plan.n_samples,
+        "minwarp:progressive": progressive,
+    })
+    seconds["write"] = time.perf_counter() - t
+    per = 1000.0 * seconds["replay"] / max(1, stats.get("steps", plan.n_samples))
+    log(
+        f"replay: {executor.name}, {stats.get('steps', plan.n_samples)} samples, {per:.1f} ms/sample, "
+        f"{100 * (1 - stats.get('tile_searched_fraction', 1.0)):.0f} % tile updates skipped | "
+        + ", ".join(f"{k} {v:.2f} s" for k, v in seconds.items())
+        + " | wrote " + ", ".join(str(f) for f in files)
+    )
+    return seconds, stats, files
+
+
+def default_baseline(camera) -> float:
+    """Stereo / light-field baseline in scene units: 1/30 of the focus distance (the stereographers'
+    1/30 rule), or of 100 scene units when the camera has no focus distance."""
+    return (camera.focus_distance if camera.focus_distance > 0.0 else 100.0) / 30.0
