@@ -43,27 +43,28 @@ class BakeSettings:
     extra: dict = field(default_factory=dict)
 
 
-def bake(scene_path, out_path, settings: BakeSettings, log=print) -> dict[str, float]:
-    """Scene → plan file at ``out_path``; returns seconds per stage (load, shading, flow, planning, write)."""
-    from flowschema import usd_io
-    from planner.aggregation import output_views
+def build_flow(scene_path, settings: BakeSettings, views: str = "none", log=print):
+    """Scene → (shot, effects, domain, LDI, flow model, seconds per stage: load, shading, flow)."""
     from planner.domain import build_domain
     from planner.effects import resolve_effects
     from planner.flow.compose import FlowContext
     from planner.flow.shadow import shadow_layers_needed
     from planner.flowmodel import build_flow_model
     from planner.ldi import render_ldi
-    from planner.plan import DEFAULT_MAX_SAMPLES, make_plan
     from tools.shot import Shot
 
     s = settings
+    if s.pilots < 1:
+        raise MinwarpError(f"--pilots {s.pilots}: must be >= 1")
     seconds: dict[str, float] = {}
     t = time.perf_counter()
     shot = Shot.open(scene_path, s.camera, s.frame, s.fstop, s.focus_distance)
     for w in shot.scene.warnings:
         log(f"minwarp: warning: {w}")
     effects = resolve_effects(shot, shot.camera, shot.frame, s.effects, s.shading)
-    domain = build_domain(effects, output_views(s.outputs))
+    domain = build_domain(effects, views)
+    for name, reason in domain.skipped:
+        log(f"minwarp: {name} skipped: {reason}")
     snap = shot.snapshot(effects.root_time)
     seconds["load"], t = time.perf_counter() - t, time.perf_counter()
     width, height = s.res
@@ -73,7 +74,19 @@ def bake(scene_path, out_path, settings: BakeSettings, log=print) -> dict[str, f
     ctx = FlowContext(shot, effects.shutter, baseline=(baseline, baseline))
     shadows = shadow_layers_needed(ldi, domain) if effects.shadows else []
     model = build_flow_model(ldi, domain, ctx, s.pilots, shadow_layers=shadows).model
-    seconds["flow"], t = time.perf_counter() - t, time.perf_counter()
+    seconds["flow"] = time.perf_counter() - t
+    return shot, effects, domain, ldi, model, seconds
+
+
+def bake(scene_path, out_path, settings: BakeSettings, log=print) -> dict[str, float]:
+    """Scene → plan file at ``out_path``; returns seconds per stage (load, shading, flow, planning, write)."""
+    from flowschema import usd_io
+    from planner.aggregation import output_views
+    from planner.plan import DEFAULT_MAX_SAMPLES, make_plan
+
+    s = settings
+    _, _, domain, ldi, model, seconds = build_flow(scene_path, s, output_views(s.outputs), log)
+    t = time.perf_counter()
     plan = make_plan(
         model, p=s.p, tile=s.tile, clusters=s.clusters, outputs=s.outputs,
         max_samples=DEFAULT_MAX_SAMPLES if s.max_samples is None else s.max_samples,

@@ -102,43 +102,23 @@ def cmd_reference(args) -> int:
 def cmd_flow(args) -> int:
     """Root LDI + distribution-flow model (pilots, RBF), written as a plan layer with EXR side-cars."""
     from flowschema import usd_io
-    from planner.domain import build_domain
-    from planner.effects import resolve_effects
-    from planner.flow.compose import FlowContext
-    from planner.flowmodel import build_flow_model
-    from planner.ldi import render_ldi
-    from tools.shot import Shot
+    from tools.bake import BakeSettings, build_flow
 
     out = _output_path(args.output, (".usdc", ".usda", ".usd", ".usdz"))
-    if args.pilots < 1:
-        raise MinwarpError(f"--pilots {args.pilots}: must be >= 1")
-    width, height = args.res
-    t0 = time.perf_counter()
-    shot = Shot.open(args.scene, args.camera, args.frame, args.fstop, args.focus_distance)
-    _print_warnings(shot.scene.warnings)
-    effects = resolve_effects(shot, shot.camera, shot.frame, args.effects, args.shading)
-    domain = build_domain(effects, args.views)
-    for name, reason in domain.skipped:
-        print(f"minwarp: {name} skipped: {reason}", file=sys.stderr)
-    snap = shot.snapshot(effects.root_time)
-    t1 = time.perf_counter()
-    ldi = render_ldi(snap, width, height, args.layers, args.shading, shot.frame, str(args.scene), seed=args.seed)
-    t2 = time.perf_counter()
-    from tools.bake import default_baseline
-
-    baseline = args.baseline if args.baseline is not None else default_baseline(ldi.camera)
-    ctx = FlowContext(shot, effects.shutter, baseline=(baseline, baseline))
-    shadow_layers = _shadow_layers(ldi) if effects.shadows else []
-    build = build_flow_model(ldi, domain, ctx, args.pilots, shadow_layers=shadow_layers)
-    t3 = time.perf_counter()
-    usd_io.write_flow(out, ldi, build.model, args.scene, precision=args.precision)
-    t4 = time.perf_counter()
-    model = build.model
+    settings = BakeSettings(
+        camera=args.camera, frame=args.frame, res=args.res, effects=args.effects, pilots=args.pilots,
+        layers=args.layers, fstop=args.fstop, focus_distance=args.focus_distance, shading=args.shading,
+        seed=args.seed, baseline=args.baseline, precision=args.precision,
+    )
+    _, _, domain, ldi, model, seconds = build_flow(args.scene, settings, args.views, log=_err)
+    t = time.perf_counter()
+    usd_io.write_flow(out, ldi, model, args.scene, precision=args.precision)
+    seconds["write"] = time.perf_counter() - t
+    n_shadow = sum(src.startswith("shadow") for src in model.layer_sources)
     print(
         f"wrote {out}: domain [{', '.join(domain.names) or 'none'}], {model.n_pilots} pilots, "
-        f"{ldi.layer_count} LDI layers + {len(shadow_layers)} shadow layers, cond {model.condition_number:.2e} "
-        f"(a = {model.kernel_scale:g}) | load {t1 - t0:.2f} s, LDI {t2 - t1:.2f} s, flow {t3 - t2:.2f} s, "
-        f"write {t4 - t3:.2f} s"
+        f"{ldi.layer_count} LDI layers + {n_shadow} shadow layers, cond {model.condition_number:.2e} "
+        f"(a = {model.kernel_scale:g}) | " + ", ".join(f"{k} {v:.2f} s" for k, v in seconds.items())
     )
     return 0
 
@@ -218,7 +198,12 @@ def cmd_render(args) -> int:
 
 
 def _log(message: str) -> None:
-    print(message, flush=True)
+    """Progress lines on stdout; ``minwarp: ...`` warnings and notes on stderr."""
+    print(message, file=sys.stderr if message.startswith("minwarp:") else sys.stdout, flush=True)
+
+
+def _err(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
 
 
 def cmd_info(args) -> int:
@@ -264,12 +249,6 @@ def describe_file(path: Path) -> dict:
     from flowschema import usd_io
 
     return usd_io.info(path)
-
-
-def _shadow_layers(ldi):
-    from planner.flow.shadow import shadow_layers_needed
-
-    return shadow_layers_needed(ldi)
 
 
 # -- argument parsing ----------------------------------------------------------------------------

@@ -12,100 +12,12 @@ import numpy as np
 import pytest
 
 from flowschema.domain import SampleDomain
-from flowschema.flow import FlowModel
-from flowschema.ldi import Ldi
-from flowschema.plan import OutputSpec, Plan
 from gpu import executor as ex
 from gpu.cpu import CpuExecutor, replay, sample_state, warmup
 from usd_plugin.errors import MinwarpError
-from usd_plugin.snapshot import CameraState
+from tests.gpu_builders import LENS, TIME, chain_plan, linear_flow, make_ldi, make_plan, square_scene
 
 # --- builders ------------------------------------------------------------------------------------
-
-
-def make_ldi(color, depth, albedo=None, irradiance=None, visibility=None, shading="albedo", kinds=()):
-    color = np.asarray(color, np.float32)
-    depth = np.asarray(depth, np.float32)
-    n_layers, h, w = depth.shape
-    cov = np.isfinite(depth)
-    n_l = len(kinds)
-    zeros = lambda *s: np.zeros(s, np.float32)  # noqa: E731
-    return Ldi(
-        color=np.where(cov[..., None], color, 0).astype(np.float32), depth=depth,
-        position=zeros(n_layers, h, w, 3), normal=zeros(n_layers, h, w, 3),
-        albedo=(color if albedo is None else np.asarray(albedo, np.float32)),
-        object_id=np.where(cov, 0, -1).astype(np.int32), prim_id=np.where(cov, 0, -1).astype(np.int32),
-        bary=zeros(n_layers, h, w, 2),
-        irradiance=zeros(n_layers, h, w, n_l, 3) if irradiance is None else np.asarray(irradiance, np.float32),
-        visibility=zeros(n_layers, h, w, n_l) if visibility is None else np.asarray(visibility, np.float32),
-        camera=CameraState("/World/Camera", np.eye(4), 5.0, 3.6, 3.6), time=0.0, frame=0.0,
-        light_paths=tuple(f"/World/Light{i}" for i in range(n_l)), light_kinds=tuple(kinds), shading=shading,
-    )
-
-
-def pixel_root(depth):
-    """(F, H, W, 3) root flow: pixel centres and depth (0 where empty)."""
-    n_f, h, w = depth.shape
-    yy, xx = np.mgrid[0:h, 0:w]
-    root = np.stack(np.broadcast_arrays(xx + 0.5, yy + 0.5, depth), axis=-1).astype(np.float32)
-    return np.where(np.isfinite(depth)[..., None], root, 0).astype(np.float32)
-
-
-def linear_flow(domain, depth, per_dim, sources=()):
-    """Flow = root + sum_d s_d * per_dim[d] (F, H, W, 3) offsets: pilots 0 and the unit vectors, so
-    the cardinal interpolant (RBF + affine terms) is exactly linear."""
-    n_d = domain.n_d
-    pilots = np.concatenate([np.zeros((1, n_d)), np.eye(n_d)])
-    valid = np.isfinite(depth)
-    weights = np.zeros(depth.shape + (n_d + 1, 3), np.float32)
-    for d, off in enumerate(per_dim):
-        weights[..., d + 1, :] = np.where(valid[..., None], off, 0)
-    return FlowModel(domain=domain, pilots=pilots, root=pixel_root(depth), weights=weights, valid=valid,
-                     kernel_scale=2.0 * n_d, layer_sources=tuple(sources))
-
-
-def stack_ops(parent):
-    """Plan stack ops of a pre-order traversal (as planner.tree.stack_ops)."""
-    parent = np.asarray(parent, np.int64)
-    n = len(parent)
-    depth = np.zeros(n, np.int64)
-    for i in range(1, n):
-        depth[i] = depth[parent[i]] + 1
-    has_children = np.zeros(n, bool)
-    has_children[parent[parent >= 0]] = True
-    hc = depth + has_children
-    pops = np.zeros(n, np.int64)
-    pops[1:] = hc[:-1] - depth[parent[1:]] - 1
-    return pops.astype(np.int32), has_children.astype(np.uint8)
-
-
-def make_plan(domain, samples, parent, weights=None, names=("beauty",), tile_size=16, clusters=None,
-              updates=None, p=1.0):
-    samples = np.asarray(samples, np.float64).reshape(len(parent), domain.n_d)
-    n_s = len(parent)
-    a = np.full((n_s, 1), 1.0 / n_s) if weights is None else np.asarray(weights, np.float64)
-    indptr, indices, values = [0], [], []
-    for i in range(n_s):
-        for o in range(a.shape[1]):
-            if np.any(a[i, o] != 0):
-                indices.append(o)
-                values.append(a[i, o])
-        indptr.append(len(indices))
-    pops, pushes = stack_ops(parent)
-    clusters = np.zeros((0, 0), np.int32) if clusters is None else np.asarray(clusters, np.int32)  # no tiling
-    updates = np.zeros((n_s, 0), np.uint8) if updates is None else np.asarray(updates, np.uint8)
-    return Plan(
-        domain=domain, p=p, b=np.ones(domain.n_d), samples=samples, parent=np.asarray(parent, np.int32),
-        stack_pops=pops, stack_pushes=pushes, tile_size=tile_size, tile_clusters=clusters,
-        cluster_bounds=np.zeros((updates.shape[1], domain.n_d)), cluster_updates=updates,
-        aggregation=(np.asarray(indptr, np.int64), np.asarray(indices, np.int64), np.asarray(values, np.float64)),
-        outputs=tuple(OutputSpec(n, "single") for n in names),
-    )
-
-
-def chain_plan(domain, samples, **kw):
-    n = len(samples)
-    return make_plan(domain, samples, np.arange(-1, n - 1), **kw)
 
 
 def record(**options):
@@ -142,26 +54,6 @@ def expected_images(states, plan):
     return np.concatenate([rgb, alpha[..., None]], axis=-1)
 
 
-def square_scene(h=48, w=48, box=(16, 32, 12, 28), seed=0):
-    """Two-layer LDI: a square (depth 5) over a background plane (depth 10); layer 1 holds the
-    background behind the square only (the LDI's own, unsorted layout)."""
-    rng = np.random.default_rng(seed)
-    y0, y1, x0, x1 = box
-    bg = rng.random((h, w, 3)).astype(np.float32)
-    fg = (0.5 + 0.5 * rng.random((h, w, 3))).astype(np.float32) * np.array([1, 0.2, 0.2], np.float32)
-    inside = np.zeros((h, w), bool)
-    inside[y0:y1, x0:x1] = True
-    depth = np.full((2, h, w), np.inf, np.float32)
-    depth[0] = np.where(inside, 5.0, 10.0)
-    depth[1][inside] = 10.0
-    color = np.zeros((2, h, w, 3), np.float32)
-    color[0] = np.where(inside[..., None], fg, bg)
-    color[1] = bg
-    return make_ldi(color, depth), inside, bg, fg
-
-
-TIME = SampleDomain(("time",))
-LENS = SampleDomain(("lens_u", "lens_v"))
 
 
 # --- tests ---------------------------------------------------------------------------------------
