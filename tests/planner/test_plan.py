@@ -46,14 +46,15 @@ def test_every_edge_is_a_minimal_warp_and_the_tree_spans(models, name):
     assert np.all(plan.parent[1:] < np.arange(1, n)) and np.all(plan.parent[1:] >= 0)  # a tree in traversal order
     assert replay_stack(plan.stack_pops, plan.stack_pushes, plan.parent)
     assert plan.max_stack_depth <= plan.tree_depth + 1
-    # the model's pixels move at most ~p along every tree edge (the bound is Eq. 2 with the
-    # paper's b-weighted Euclidean norm; measured motion is checked against it)
+    # the model's pixels move at most p along every tree edge, up to the gradient ascent's
+    # tolerance (Eq. 2 with the paper's b-weighted Euclidean norm; measured max: 1.015 p on
+    # space_station, <= p elsewhere)
     basis = model.basis()
     c = basis.coefficients(plan.samples)
     w = model.weights[model.valid].astype(np.float64)[..., :2]  # (n_px, K, 2)
     flows = np.einsum("sk,pkc->spc", c, w)  # (n_s, n_px, 2) offsets from the root
     motion = np.linalg.norm(flows[1:] - flows[plan.parent[1:]], axis=-1).max(axis=1)
-    assert motion.max() <= 1.0 * plan.p * 1.5, motion.max()
+    assert motion.max() <= 1.05 * plan.p, motion.max()
     assert np.mean(motion <= plan.p + 1e-9) > 0.95
 
 
