@@ -63,8 +63,11 @@ def read_parts(path) -> tuple[list[tuple[str, dict[str, np.ndarray]]], dict]:
 def atomic_write(path: Path, write) -> None:
     """Call ``write(tmp_path)`` then rename the temporary file onto ``path``; clean up on failure."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix="." + path.stem + ".tmp-", suffix=path.suffix, dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix="." + path.stem + ".tmp-", suffix=path.suffix, dir=path.parent)
+    except OSError as err:
+        raise MinwarpError(f"{path}: cannot write here ({err.strerror or err})") from None
     os.close(fd)
     try:
         write(Path(tmp))

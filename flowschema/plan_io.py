@@ -11,18 +11,22 @@ The layout (every value authored, so stock USD reads it without the plugin):
   ``clusterBounds`` double[] k x n_d; ``clusterUpdates`` int[] n_s x k (0/1);
 - ``minwarp:plan:aggregation:*`` CSR over samples; ``values`` has nnz or 3 nnz entries (RGB
   weights when the domain has a wavelength dimension);
-- ``minwarp:outputs:names/kinds/params`` (params as JSON), ``minwarp:plan:stages/stageSeconds``.
+- ``minwarp:outputs:names/kinds/params`` (params as JSON); ``minwarp:plan:stages/stageSeconds``
+  are authored empty: planning times go to ``<layer stem>.timings.json`` beside the layer
+  (:func:`timings_path`), so plan layers are byte-identical for the same inputs and seed.
 """
 
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 
 from flowschema.domain import SampleDomain
 from flowschema.plan import OutputSpec, Plan
 from usd_plugin.errors import MinwarpError
+from usd_plugin.validators import check_plan_shapes
 
 
 def plan_values(plan: Plan) -> dict:
@@ -33,7 +37,6 @@ def plan_values(plan: Plan) -> dict:
     indptr, indices, values = plan.aggregation
     ints = lambda a: Vt.IntArray.FromNumpy(np.ascontiguousarray(a, np.int32).ravel())  # noqa: E731
     doubles = lambda a: Vt.DoubleArray.FromNumpy(np.ascontiguousarray(a, np.float64).ravel())  # noqa: E731
-    stages = sorted(plan.planning_seconds)
     return {
         "minwarp:contents": "plan",
         "minwarp:plan:p": float(plan.p),
@@ -57,8 +60,10 @@ def plan_values(plan: Plan) -> dict:
         "minwarp:outputs:names": [o.name for o in plan.outputs],
         "minwarp:outputs:kinds": [o.kind for o in plan.outputs],
         "minwarp:outputs:params": [json.dumps(o.params, sort_keys=True) for o in plan.outputs],
-        "minwarp:plan:stages": stages,
-        "minwarp:plan:stageSeconds": doubles([plan.planning_seconds[s] for s in stages]),
+        # timings differ from run to run: they live in the ``.timings.json`` side-car, so the same
+        # inputs and seed give byte-identical plan layers
+        "minwarp:plan:stages": [],
+        "minwarp:plan:stageSeconds": doubles([]),
     }
 
 
@@ -74,6 +79,9 @@ def read_plan_prim(prim, domain: SampleDomain, resolution: tuple[int, int], wher
 
     if get("minwarp:contents") != "plan":
         raise MinwarpError(f"{where}: holds a flow model but no plan (minwarp:contents = 'flow'); run minwarp plan")
+    problems = check_plan_shapes(prim)  # lengths and index ranges: a corrupt plan never reaches an executor
+    if problems:
+        raise MinwarpError(problems[0] + (f" (and {len(problems) - 1} more problems)" if len(problems) > 1 else ""))
     n_s, n_d = int(get("minwarp:plan:sampleCount")), domain.n_d
     tile = int(get("minwarp:plan:tileSize"))
     k = int(get("minwarp:plan:clusterCount"))
@@ -146,3 +154,17 @@ def plan_info(plan: Plan, file_bytes: int | None = None) -> dict:
         "planning_seconds": dict(plan.planning_seconds),
         **({"file_bytes": file_bytes} if file_bytes is not None else {}),
     }
+
+
+def timings_path(layer_path) -> Path:
+    """The planning-times side-car of a plan layer: ``plan.usdc`` → ``plan.timings.json``."""
+    layer_path = Path(layer_path)
+    return layer_path.with_name(layer_path.name[: -len(layer_path.suffix)] + ".timings.json")
+
+
+def read_timings(layer_path) -> dict[str, float]:
+    """Planning seconds per stage from :func:`timings_path`, {} when absent or unreadable."""
+    try:
+        return {str(k): float(v) for k, v in json.loads(timings_path(layer_path).read_text()).items()}
+    except (OSError, ValueError, AttributeError):
+        return {}

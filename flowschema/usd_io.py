@@ -45,6 +45,7 @@ dependencies (``minwarp:scene`` is an asset dependency); side-cars are read from
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import os
 import shutil
@@ -57,7 +58,7 @@ from flowschema import exr_io
 from flowschema.domain import SampleDomain
 from flowschema.flow import FlowModel
 from flowschema.ldi import Ldi
-from flowschema.plan_io import plan_info, plan_values, read_plan_prim
+from flowschema.plan_io import plan_info, plan_values, read_plan_prim, read_timings, timings_path
 from usd_plugin import register as reg
 from usd_plugin.errors import MinwarpError
 from usd_plugin.validators import (FLOW_SIDE_CAR_FORMAT, asset_as_file, authored, flow_channel_names,
@@ -109,7 +110,11 @@ def write_flow(path, ldi: Ldi, flow: FlowModel, scene_path, precision: str = "ha
     ldi_rel = dataclasses.replace(ldi, scene_path=scene_rel)
     flow_meta = {"format": FLOW_SIDE_CAR_FORMAT, "version": reg.SCHEMA_VERSION, "pilots": flow.n_pilots,
                  "precision": precision, "layer_sources": list(flow.layer_sources)}
-    _commit(out_dir, [
+    writers = []
+    if plan is not None:
+        timings = json.dumps(plan.planning_seconds, sort_keys=True, indent=1)
+        writers.append((timings_path(path).name, lambda tmp: tmp.write_text(timings)))
+    _commit(out_dir, writers + [
         (ldi_name, ldi_rel.write_exr),
         (flow_name, lambda tmp: exr_io.write_parts(tmp, _flow_parts(flow, weights), flow_meta)),
         (path.name, lambda tmp: _export(
@@ -388,6 +393,7 @@ def read_plan(path):
     ldi, flow, meta = read_flow(path)
     stage, prim, _model = _open_plan(path)  # keep the stage alive while reading the prim
     plan = read_plan_prim(prim, flow.domain, tuple(meta["resolution"]), str(path))
+    plan.planning_seconds = read_timings(path)
     del stage
     return ldi, flow, plan, meta
 
@@ -497,5 +503,6 @@ def _info(path, plan, model) -> dict:
                                   "depth_range": [float(v) for v in r(plan, pre + "depthRange")]})
     if out["contents"] == "plan":
         p = read_plan_prim(plan, _domain(plan, path), tuple(out["resolution"]), str(path))
+        p.planning_seconds = read_timings(path)
         out.update(plan_info(p, os.path.getsize(path) if os.path.isfile(path) else None))
     return out

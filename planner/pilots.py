@@ -36,6 +36,8 @@ def halton_leaped(count: int, n_d: int, leap: int = HALTON_LEAP) -> np.ndarray:
     """
     if n_d > len(_PRIMES):
         raise ValueError(f"at most {len(_PRIMES)} dimensions, got {n_d}")
+    if n_d == 0:
+        return np.zeros((count, 0))
     idx = leap * np.arange(1, count + 1, dtype=np.int64)
     return np.stack([radical_inverse(idx, _PRIMES[d]) for d in range(n_d)], axis=-1)
 

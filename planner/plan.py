@@ -115,6 +115,9 @@ def make_plan(
         b, p_used = b / scale, p_used * scale
         (warn or _warn)(f"plan: {n_s} samples with connection sampling > --max-samples {max_samples}: "
                         f"raised --p to {p_used:.3g}")
+    else:
+        raise MinwarpError(f"could not fit the plan into --max-samples {max_samples} by raising --p "
+                           f"(last try: n_s = {n_s} at p {p_used:.3g}); raise --max-samples")
     tile_b = bnd.tile_b * (p / p_used)
     aabbs = tiles.flow_aabbs(flow, tile)
     b_tilde = tiles.inverse_tile_bounds(aabbs, tile_b, tile)

@@ -94,6 +94,8 @@ def sample_grid(b: np.ndarray, domain: SampleDomain, seed: int = 0, root: bool =
     ``n_s = prod(positions)`` minus lens samples outside the disk (plus 1 when the root is added),
     where ``positions_d`` is ``cells_d`` (``cells_d + 1`` for view dimensions).
     """
+    if domain.n_d == 0:  # nothing to sample: the root alone
+        return np.zeros((1, 0))
     cells = grid_cells(b, domain)
     lo = np.asarray(domain.lo, np.float64)
     hi = np.asarray(domain.hi, np.float64)

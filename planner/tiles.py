@@ -272,6 +272,8 @@ def cluster_tiles(b_tilde: np.ndarray, k: int = DEFAULT_CLUSTERS, seed: int = 0)
         raise ValueError(f"k must be >= 1, got {k}")
     b_tilde = np.asarray(b_tilde, np.float64)
     n_ty, n_tx, n_d = b_tilde.shape
+    if n_d == 0:  # no sample dimension: nothing moves, every tile is skipped
+        return np.full((n_ty, n_tx), -1, np.int32), np.zeros((0, 0))
     flat = b_tilde.reshape(-1, n_d)
     active = np.any(flat > 0, axis=1)
     labels = np.full(flat.shape[0], -1, np.int64)
@@ -318,8 +320,8 @@ def cluster_updates(samples: np.ndarray, parent: np.ndarray, cluster_bounds: np.
     ``|diag(b~_c) (s_i - s_last)|_2 >= 1``, ``s_last`` its last update on the path from the
     root to i; otherwise its last update carries over to i. Nodes are processed level by level
     of the tree (all nodes of one depth at once): O(n_s k') work in O(depth) vectorised steps.
-    The distance at an update can exceed 1 (by up to one step); the runtime widens its search
-    by that factor."""
+    The distance at an update can exceed 1 (by up to one step); it is returned so that callers
+    can report it (the executors search with radius ``search_radius(p)`` and do not widen it)."""
     samples = np.asarray(samples, np.float64)
     parent = np.asarray(parent, np.int64)
     bounds = np.asarray(cluster_bounds, np.float64)

@@ -4,8 +4,11 @@ From the samples of :mod:`planner.sampling` to the replayable traversal of a
 :class:`flowschema.plan.Plan`:
 
 iii. **bounded distance graph** (:func:`distance_graph`): edges between samples whose b-weighted
-     distance ``||(s_i - s_j) * b||_2`` is at most a radius (1: every pixel moves at most p
-     pixels), from a k-d tree (``cKDTree.query_pairs``), never n_s^2 work.
+     distance ``||(s_i - s_j) * b||_2`` (the paper's b-weighted Euclidean norm) is at most a
+     radius, from a k-d tree (``cKDTree.query_pairs``), never n_s^2 work. A length of 1 moves a
+     pixel by at most p along one dimension; along a diagonal the Eq. 2 bound alone allows up to
+     sqrt(n_d) p when several dimensions peak at one pixel (measured on the example shots: at
+     most 1.015 p, ``tests/planner/test_plan.py``).
 iv.  **shortest-path tree** (:func:`shortest_path_tree`) from the root ``s = 0``: breadth-first,
      or, with edge weights, Dijkstra; ties (children explored in a seeded random order) broken by
      a seeded random relabelling of the nodes. Unreachable samples raise

@@ -12,6 +12,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from usd_plugin.errors import MinwarpError
 
 BACKENDS = ("auto", "gl", "cpu")
@@ -56,6 +58,8 @@ def build_flow(scene_path, settings: BakeSettings, views: str = "none", log=prin
     s = settings
     if s.pilots < 1:
         raise MinwarpError(f"--pilots {s.pilots}: must be >= 1")
+    if s.baseline is not None and not (np.isfinite(s.baseline) and s.baseline > 0.0):
+        raise MinwarpError(f"--baseline {s.baseline}: must be a finite number > 0 scene units")
     seconds: dict[str, float] = {}
     t = time.perf_counter()
     shot = Shot.open(scene_path, s.camera, s.frame, s.fstop, s.focus_distance)

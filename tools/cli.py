@@ -62,7 +62,9 @@ def cmd_ldi(args) -> int:
 
 def cmd_reference(args) -> int:
     """Distribution ray tracing of a shot: the ground truth of every effect."""
-    from flowschema.images import preview_path, write_exr, write_png
+    from flowschema.images import preview_path
+    from flowschema.plan import OutputSpec
+    from gpu.outputs import write_outputs
     from planner.effects import resolve_effects
     from tools.reference import render_reference
     from tools.shot import Shot
@@ -89,8 +91,7 @@ def cmd_reference(args) -> int:
         "minwarp:frame": shot.frame,
         "minwarp:camera": shot.camera_at(shot.frame).prim_path,
     }
-    write_exr(out, result.rgba, meta)
-    write_png(preview_path(out), result.rgba)
+    write_outputs(out, {"beauty": result.rgba}, (OutputSpec("beauty", "single"),), meta, premultiplied=True)
     print(
         f"wrote {out} and {preview_path(out).name}: {width}x{height}, {args.spp} spp, effects "
         f"{meta['minwarp:effects']} | load {t1 - t0:.2f} s, trace {result.seconds:.2f} s "
@@ -197,6 +198,10 @@ def cmd_render(args) -> int:
     return 0
 
 
+def _depth_range(depth) -> list[float]:
+    return [float(depth.min()), float(depth.max())] if depth.size else [0.0, 0.0]
+
+
 def _log(message: str) -> None:
     """Progress lines on stdout; ``minwarp: ...`` warnings and notes on stderr."""
     print(message, file=sys.stderr if message.startswith("minwarp:") else sys.stdout, flush=True)
@@ -237,8 +242,15 @@ def describe_file(path: Path) -> dict:
             "file": str(path),
             "kind": "ldi",
             "resolution": [ldi.width, ldi.height],
-            "ldi_layers": ldi.layer_count,
-            "coverage": [float(c) for c in ldi.coverage.reshape(ldi.layer_count, -1).mean(axis=1)],
+            "ldi_layers": [
+                {
+                    "name": f"layer{k}",
+                    "part": f"layer{k}",
+                    "coverage": float(ldi.coverage[k].mean()),
+                    "depth_range": _depth_range(ldi.depth[k][ldi.coverage[k]]),
+                }
+                for k in range(ldi.layer_count)
+            ],
             "lights": [{"path": p, "kind": k} for p, k in zip(ldi.light_paths, ldi.light_kinds)],
             "time_code": ldi.time,
             "frame": ldi.frame,

@@ -8,6 +8,7 @@ so every command means the same thing by them.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 from usd_plugin.errors import MinwarpError
@@ -26,10 +27,12 @@ class Shot:
     @classmethod
     def open(cls, path, camera=None, frame=None, fstop=None, focus_distance=None) -> "Shot":
         """Open the stage, resolve the camera (errors list the cameras) and the frame."""
-        if fstop is not None and not fstop >= 0.0:
-            raise MinwarpError(f"--fstop {fstop}: must be >= 0 (0 = pinhole)")
-        if focus_distance is not None and not focus_distance > 0.0:
-            raise MinwarpError(f"--focus-distance {focus_distance}: must be > 0 scene units")
+        if fstop is not None and not (math.isfinite(fstop) and fstop >= 0.0):
+            raise MinwarpError(f"--fstop {fstop}: must be a finite number >= 0 (0 = pinhole)")
+        if focus_distance is not None and not (math.isfinite(focus_distance) and focus_distance > 0.0):
+            raise MinwarpError(f"--focus-distance {focus_distance}: must be a finite number > 0 scene units")
+        if frame is not None and not math.isfinite(frame):
+            raise MinwarpError(f"--frame {frame}: must be a finite time code")
         scene = Scene.open(path)
         cam = scene.resolve_camera(camera)
         return cls(scene, cam, default_frame(scene) if frame is None else float(frame), fstop, focus_distance)

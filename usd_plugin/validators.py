@@ -236,7 +236,8 @@ def _check_plan_arrays(prim, n_d, res) -> list[str]:
         ("minwarp:plan:clusterBounds", k * n_d, "clusterCount x n_d"),
         ("minwarp:plan:clusterUpdates", n_s * k, "n_s x clusterCount"),
         ("minwarp:plan:aggregation:indptr", n_s + 1, "n_s + 1"),
-        ("minwarp:plan:aggregation:values", nnz, "aggregation:indices"),
+        ("minwarp:plan:aggregation:values", 3 * nnz if _length(prim, "minwarp:plan:aggregation:values") == 3 * nnz
+         and nnz else nnz, "aggregation:indices (or 3 x for RGB weights)"),
         ("minwarp:outputs:kinds", n_o, "outputs:names"),
         ("minwarp:outputs:params", n_o, "outputs:names"),
         ("minwarp:plan:stageSeconds", _length(prim, "minwarp:plan:stages") or 0, "plan:stages"),

@@ -65,7 +65,7 @@ def test_plan_round_trip_is_exact(tmp_path, rgb):
     for a, b in zip(back.aggregation, plan.aggregation):
         np.testing.assert_array_equal(a, b)
     assert back.outputs == plan.outputs and back.seed == 9 and back.p == 1.0
-    assert back.planning_seconds == plan.planning_seconds
+    assert back.planning_seconds == plan.planning_seconds  # from plan.timings.json
     assert meta["n_samples"] == 7 and meta["tree_depth"] == 2 and meta["max_stack_depth"] == plan.max_stack_depth
     assert meta["tiles"] == {"size": 16, "count": 6, "skipped_fraction": 2 / 6}
     assert meta["outputs"] == [{"name": "beauty", "kind": "single"}] and meta["clusters"] == 3
@@ -79,3 +79,19 @@ def test_flow_only_file_is_not_a_plan(tmp_path):
     with pytest.raises(MinwarpError, match="no plan"):
         usd_io.read_plan(path)
     assert "n_samples" not in usd_io.info(path)
+
+
+def test_a_corrupted_plan_is_one_clear_error(tmp_path):
+    from pxr import Sdf, Vt
+
+    scene = tmp_path / "shot.usda"
+    scene.write_text("#usda 1.0\n")
+    domain = SampleDomain(("lens_u", "lens_v"))
+    path = usd_io.write_plan(tmp_path / "plan.usda", _ldi(), _flow(domain), _plan(domain), scene)
+    layer = Sdf.Layer.FindOrOpen(str(path))
+    attr = layer.GetAttributeAtPath("/MinwarpPlan.minwarp:plan:treeParent")
+    attr.default = Vt.IntArray([0, 1, 999, 0, 4, 4])
+    layer.Save()
+    for call in (usd_io.read_plan, usd_io.info):
+        with pytest.raises(MinwarpError, match="treeParent"):
+            call(path)

@@ -59,14 +59,19 @@ def test_every_edge_is_a_minimal_warp_and_the_tree_spans(models, name):
 
 
 def test_same_inputs_and_seed_give_identical_plan_bytes(models, tmp_path):
+    from tools.cli import main
+
     path, ldi, model = models["space_station"]
+    flow = usd_io.write_flow(tmp_path / "flow.usdc", ldi, model, path)
     digests = []
     for run in range(2):
-        plan = make_plan(model, p=1.0, tile=8, clusters=6, seed=5)
-        plan.planning_seconds = {k: 0.0 for k in plan.planning_seconds}  # timings differ run to run
-        out = usd_io.write_plan(tmp_path / f"run{run}" / "plan.usdc", ldi, model, plan, path, precision="float")
-        digests.append(hashlib.sha256(out.read_bytes()).hexdigest())
-    assert digests[0] == digests[1]
+        out = tmp_path / f"run{run}" / "plan.usdc"
+        assert main(["plan", str(flow), "--tile", "8", "--clusters", "6", "--seed", "5", "-o", str(out)]) == 0
+        digests.append([hashlib.sha256(f.read_bytes()).hexdigest() for f in sorted(out.parent.glob("plan.*"))
+                        if not f.name.endswith(".timings.json")])
+        assert usd_io.info(out)["planning_seconds"]["bounds"] > 0.0  # the timings side-car is read back
+    assert digests[0] == digests[1] and len(digests[0]) == 3  # layer, LDI and flow side-cars
+    plan = make_plan(model, p=1.0, tile=8, clusters=6, seed=5)
     other = make_plan(model, p=1.0, tile=8, clusters=6, seed=6)
     assert not np.array_equal(other.samples, plan.samples)
 
@@ -91,4 +96,5 @@ def test_tiles_and_outputs_are_planned(models):
     assert np.all(plan.cluster_updates[0] == 1)  # the root is an update of every cluster
     a = plan.aggregation_dense()
     np.testing.assert_allclose(a.sum(axis=0), 1.0)
-    assert [o.name for o in plan.outputs][:1] == ["frame_0000"] or len(plan.outputs) == 3
+    # upsample:K turns the single image into K frames (single,upsample:K == upsample:K)
+    assert [o.name for o in plan.outputs] == ["frame_0000", "frame_0001", "frame_0002"]

@@ -65,3 +65,21 @@ def test_impossible_effect_and_bad_pilots(shots, tmp_path, capsys):
     rc = main(["info", str(tmp_path / "missing.usdc")])
     assert rc == 2 and "missing.usdc" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_a_shot_without_any_sample_dimension_still_flows_and_plans(shots, tmp_path, capsys):
+    flow, plan = tmp_path / "f.usdc", tmp_path / "p.usdc"
+    assert main(["flow", str(shots["garden"]), "--res", "24x24", "--layers", "1", "--effects", "none", "-o", str(flow)]) == 0
+    assert main(["plan", str(flow), "-o", str(plan)]) == 0
+    info = _info(capsys, plan)
+    assert info["domain"] == [] and info["n_pilots"] == 1 and info["n_samples"] == 1
+    assert {d["name"] for d in info["skipped_dimensions"]} >= {"time", "lens_u", "light_u"}
+
+
+def test_info_of_an_ldi_lists_its_layers_like_a_flow_file(shots, tmp_path, capsys):
+    ldi = tmp_path / "ldi.exr"
+    assert main(["ldi", str(shots["garden"]), "--res", "24x24", "--layers", "2", "-o", str(ldi)]) == 0
+    info = _info(capsys, ldi)
+    assert [layer["name"] for layer in info["ldi_layers"]] == ["layer0", "layer1"]
+    assert 0.0 < info["ldi_layers"][0]["coverage"] <= 1.0
+    assert info["ldi_layers"][0]["depth_range"][0] > 0.0
