@@ -718,7 +718,7 @@ def _extra_candidates(r1, dim, n_d, cand, cand_signs, count=EXTRA_CANDIDATES):
     if values.size == 0:
         return None, None
     known = {tuple(np.round(c, 3)) for c in cand}
-    out_s, out_sg = [], []
+    out_s = []
     for d in range(n_d):
         mine = np.flatnonzero(dim == d)
         mine = mine[np.argsort(-values[mine], kind="stable")]

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 import pytest
-from pxr import Gf, Sdf, Usd, UsdGeom
+from pxr import Gf, Usd, UsdGeom
 from skimage.metrics import structural_similarity
 
 from flowschema.images import srgb_encode

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
-from tests.usd_plugin.stages import add_camera, add_quad, item_by_path, new_stage, scene_of, write_layer
+from tests.usd_plugin.stages import add_camera, add_quad, new_stage, scene_of, write_layer
 from usd_plugin.errors import MinwarpError, SceneError
 from usd_plugin.scene import Scene
 
