@@ -69,3 +69,26 @@ def test_bad_plan_files_give_one_line_and_no_output(dummies, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "side-car './p.ldi.exr' not found" in err, err
     assert not (tmp_path / "o.exr").exists()
+
+
+def test_no_egl_is_one_line_for_gl_and_falls_back_to_cpu_for_auto(dummies, tmp_path):
+    """No EGL vendor (libglvnd finds none): --backend gl fails clearly, auto replays on the CPU."""
+    import os
+    import subprocess
+    import sys
+
+    plan = tmp_path / "p.usdc"
+    assert main(["bake", str(dummies), "--res", "16x16", "--shading", "albedo", "-o", str(plan)]) == 0
+    env = dict(os.environ, __EGL_VENDOR_LIBRARY_FILENAMES=str(tmp_path / "no-such-vendor.json"))
+    run = lambda backend, out: subprocess.run(  # noqa: E731
+        [sys.executable, "-m", "tools.cli", "replay", str(plan), "--backend", backend, "-o", str(out)],
+        capture_output=True, text=True, env=env, timeout=300,
+    )
+    gl = run("gl", tmp_path / "gl.exr")
+    assert gl.returncode == 2, gl.stderr
+    lines = gl.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("minwarp: no EGL / OpenGL 4.3 context available")
+    assert not (tmp_path / "gl.exr").exists()
+    auto = run("auto", tmp_path / "auto.exr")
+    assert auto.returncode == 0, auto.stderr
+    assert "replay: cpu" in auto.stdout and (tmp_path / "auto.exr").is_file()
