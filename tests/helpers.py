@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from flowschema.domain import SampleDomain
+from flowschema.flow import FlowModel
 from usd_plugin.snapshot import CameraState, Light, MeshItem, SceneSnapshot
 
 
@@ -52,3 +54,23 @@ class StaticScene:
 
     def has_motion(self, t0, t1, camera=None):
         return False
+
+
+FLOW_DIMS = {1: ("time",), 2: ("lens_u", "lens_v"), 3: ("time", "lens_u", "lens_v")}
+
+
+def make_flow_model(offsets, n_d: int, kinks=(), valid=None) -> FlowModel:
+    """A FlowModel over 13 pilots from ``offsets(pilots) -> (F, H, W, K, 3)``; root = pixel centres."""
+    from planner.pilots import pilot_samples
+    from planner.rbf import factor_pilots
+
+    pilots = pilot_samples(n_d, 12)
+    basis = factor_pilots(pilots, 1, hinges=tuple((0, v) for v in kinks))
+    off = np.asarray(offsets(pilots), np.float64)
+    f_, h, w = off.shape[:3]
+    ys, xs = np.mgrid[0:h, 0:w] + 0.5
+    root = np.zeros((f_, h, w, 3), np.float32)
+    root[..., 0], root[..., 1], root[..., 2] = xs, ys, 10.0
+    valid = np.ones((f_, h, w), bool) if valid is None else valid
+    return FlowModel(SampleDomain(FLOW_DIMS[n_d]), pilots, root, off.astype(np.float32), valid, basis.kernel_scale, 1,
+                     basis.condition_number, time_kinks=tuple(kinks))

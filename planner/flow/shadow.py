@@ -71,7 +71,7 @@ from planner.camera import ThinLensCamera
 from planner.flow.aberration import aberrate
 from planner.flow.camera import project
 from planner.flow.compose import FlowContext, sample_values
-from planner.flow.object import surface_points
+from planner.flow.object import object_triangles, surface_points
 from planner.pullpush import pull_push
 from planner.raytrace import RayScene
 from planner.shading import shaded_lights
@@ -247,17 +247,9 @@ def shadow_points(
 
 def triangle_normals(snapshot: SceneSnapshot, object_id: np.ndarray, prim_id: np.ndarray) -> np.ndarray:
     """(n, 3) float64 unit geometric normals of the given triangles in ``snapshot`` (NaN if absent)."""
-    out = np.full((object_id.shape[0], 3), np.nan)
-    by_id = {m.object_id: m for m in snapshot.meshes}
-    for oid in np.unique(object_id):
-        m = by_id.get(int(oid))
-        if m is None:
-            continue
-        sel = np.nonzero(object_id == oid)[0]
-        tri = m.points[m.triangles[prim_id[sel]]]
-        nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        out[sel] = nrm / np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-300)
-    return out
+    tri = object_triangles(snapshot, object_id, prim_id)
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    return nrm / np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-300)
 
 
 def shadow_layers_needed(ldi: Ldi, domain: SampleDomain | None = None) -> list[tuple[int, int]]:

@@ -6,27 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flowschema.domain import SampleDomain
-from flowschema.flow import FlowModel
 from planner.bounds import _mip, cardinal_matrix, flow_bounds, speed
 from planner.pilots import pilot_samples
 from planner.rbf import factor_pilots
+from tests.helpers import make_flow_model
 
-NAMES = {1: ("time",), 2: ("lens_u", "lens_v"), 3: ("time", "lens_u", "lens_v")}
-
-
-def make_model(offsets, n_d: int, kinks=(), valid=None) -> FlowModel:
-    """A FlowModel over 13 pilots from ``offsets(pilots) -> (F, H, W, K, 3)``; root = pixel centres."""
-    pilots = pilot_samples(n_d, 12)
-    basis = factor_pilots(pilots, 1, hinges=tuple((0, v) for v in kinks))
-    off = np.asarray(offsets(pilots), np.float64)
-    f_, h, w = off.shape[:3]
-    ys, xs = np.mgrid[0:h, 0:w] + 0.5
-    root = np.zeros((f_, h, w, 3), np.float32)
-    root[..., 0], root[..., 1], root[..., 2] = xs, ys, 10.0
-    valid = np.ones((f_, h, w), bool) if valid is None else valid
-    return FlowModel(SampleDomain(NAMES[n_d]), pilots, root, off.astype(np.float32), valid, basis.kernel_scale, 1,
-                     basis.condition_number, time_kinks=tuple(kinks))
 
 
 def affine_offsets(a):
@@ -98,7 +82,7 @@ def test_coefficient_gradients_match_finite_differences(kinks):
 
 
 def test_speed_is_the_derivative_of_the_flow():
-    m = make_model(smooth_offsets(2, 6, 7), 2)
+    m = make_flow_model(smooth_offsets(2, 6, 7), 2)
     s = np.array([0.31, -0.42])
     v = speed(m, s)
     h = 1e-5
@@ -116,7 +100,7 @@ def test_affine_flow_bound_is_the_closed_form_speed(n_d):
     base = rng.normal(size=(n_d, 2)) * 3.0
     ramp = (1.0 + np.arange(w) / w)[None, None, :, None, None] * (1.0 + np.arange(f_))[:, None, None, None, None]
     a = np.broadcast_to(base, (f_, h, w, n_d, 2)) * ramp
-    m = make_model(affine_offsets(a), n_d)
+    m = make_flow_model(affine_offsets(a), n_d)
     bounds = flow_bounds(m, p=2.0, tile=16)
     exact = np.linalg.norm(a, axis=-1)  # (F, H, W, n_d): constant in s
     # (the model holds float32 pilot offsets: its speed matches the closed form to ~1e-5)
@@ -134,7 +118,7 @@ def test_affine_flow_bound_is_the_closed_form_speed(n_d):
 
 @pytest.mark.parametrize("n_d,kinks", [(1, ()), (1, (0.0,)), (2, ()), (3, (0.0,))])
 def test_bound_against_brute_force_on_a_nonlinear_flow(n_d, kinks):
-    m = make_model(smooth_offsets(2, 20, 28, seed=n_d), n_d, kinks)
+    m = make_flow_model(smooth_offsets(2, 20, 28, seed=n_d), n_d, kinks)
     bounds = flow_bounds(m, tile=8)
     brute = brute_max_speed(m)
     assert np.all(bounds.b >= brute - 1e-9)
@@ -156,7 +140,7 @@ def test_time_kink_bound_takes_the_faster_side():
         out[..., 0] = 4.0 * np.abs(pilots[:, 0]) + pilots[:, 0]
         return out
 
-    m = make_model(fn, 1, kinks=(0.0,))
+    m = make_flow_model(fn, 1, kinks=(0.0,))
     bounds = flow_bounds(m)
     assert bounds.b[0] == pytest.approx(5.0, rel=1e-4)  # float32 pilot offsets
     assert bounds.argmax_sample[0, 0] >= 0.0
@@ -165,18 +149,18 @@ def test_time_kink_bound_takes_the_faster_side():
 def test_zero_motion_is_reported():
     a = np.zeros((1, 20, 20, 2, 2))
     a[..., 0, 0] = 2.0  # lens_u moves x, lens_v moves nothing
-    m = make_model(affine_offsets(a), 2)
+    m = make_flow_model(affine_offsets(a), 2)
     bounds = flow_bounds(m)
     assert bounds.b[0] == pytest.approx(2.0, rel=1e-6)
     assert bounds.b[1] == 0.0
     assert bounds.zero_dims == ("lens_v",)
-    static = make_model(affine_offsets(np.zeros((1, 20, 20, 2, 2))), 2)
+    static = make_flow_model(affine_offsets(np.zeros((1, 20, 20, 2, 2))), 2)
     sb = flow_bounds(static)
     assert np.all(sb.b == 0) and np.all(sb.tile_b == 0) and sb.zero_dims == ("lens_u", "lens_v")
 
 
 def test_mip_levels_of_an_odd_image_and_tile_sizes():
-    m = make_model(smooth_offsets(2, 37, 21), 2)
+    m = make_flow_model(smooth_offsets(2, 37, 21), 2)
     bounds = flow_bounds(m, tile=4)
     level0 = bounds.mip[0]
     assert level0.shape == (37, 21, 2)
@@ -201,11 +185,11 @@ def test_mip_levels_of_an_odd_image_and_tile_sizes():
 def test_p_scales_the_bound_and_invalid_pixels_do_not_count():
     off = smooth_offsets(1, 16, 16)
     valid = np.ones((1, 16, 16), bool)
-    m = make_model(off, 2)
+    m = make_flow_model(off, 2)
     b1 = flow_bounds(m, p=1.0).b
     np.testing.assert_allclose(flow_bounds(m, p=4.0).b, b1 / 4.0)
     valid[:, :, 8:] = False
-    half = make_model(off, 2, valid=valid)
+    half = make_flow_model(off, 2, valid=valid)
     bh = flow_bounds(half, tile=8)
     assert np.all(bh.b <= b1 + 1e-12)
     assert np.all(bh.tile_b[:, 1] == 0)

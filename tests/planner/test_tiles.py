@@ -6,11 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flowschema.domain import SampleDomain
-from flowschema.flow import FlowModel
 from planner.bounds import flow_bounds
-from planner.pilots import pilot_samples
-from planner.rbf import factor_pilots
 from planner.tiles import (
     cluster_tiles,
     cluster_updates,
@@ -21,22 +17,8 @@ from planner.tiles import (
     tile_unions,
     tree_depth,
 )
+from tests.helpers import make_flow_model
 
-NAMES = {1: ("time",), 2: ("lens_u", "lens_v"), 3: ("time", "lens_u", "lens_v")}
-
-
-def make_model(offsets, n_d: int, kinks=(), valid=None) -> FlowModel:
-    """A FlowModel over 13 pilots from ``offsets(pilots) -> (F, H, W, K, 3)``; root = pixel centres."""
-    pilots = pilot_samples(n_d, 12)
-    basis = factor_pilots(pilots, 1, hinges=tuple((0, v) for v in kinks))
-    off = np.asarray(offsets(pilots), np.float64)
-    f_, h, w = off.shape[:3]
-    ys, xs = np.mgrid[0:h, 0:w] + 0.5
-    root = np.zeros((f_, h, w, 3), np.float32)
-    root[..., 0], root[..., 1], root[..., 2] = xs, ys, 10.0
-    valid = np.ones((f_, h, w), bool) if valid is None else valid
-    return FlowModel(SampleDomain(NAMES[n_d]), pilots, root, off.astype(np.float32), valid, basis.kernel_scale, 1,
-                     basis.condition_number, time_kinks=tuple(kinks))
 
 
 def affine(a):
@@ -67,7 +49,7 @@ def block_motion(h, w, y0, y1, x0, x1, ax, ay=0.0, layers=1):
     a = np.zeros((layers, h, w, 1, 2))
     a[:, y0:y1, x0:x1, 0, 0] = ax
     a[:, y0:y1, x0:x1, 0, 1] = ay
-    return make_model(affine(a), 1)
+    return make_flow_model(affine(a), 1)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -78,7 +60,7 @@ def block_motion(h, w, y0, y1, x0, x1, ax, ay=0.0, layers=1):
 def test_affine_aabb_is_exact(n_d):
     rng = np.random.default_rng(n_d)
     a = rng.normal(size=(2, 12, 20, n_d, 2)) * 4.0
-    m = make_model(affine(a), n_d)
+    m = make_flow_model(affine(a), n_d)
     box = flow_aabbs(m, tile=8)
     reach = np.abs(a).sum(axis=3)  # (F, H, W, 2): the box corners s = +-1
     np.testing.assert_allclose(box[..., 0], m.root[..., 0] - reach[..., 0], atol=1e-3)
@@ -89,7 +71,7 @@ def test_affine_aabb_is_exact(n_d):
 
 @pytest.mark.parametrize("n_d,kinks", [(1, (0.0,)), (2, ()), (3, ())])
 def test_aabbs_hold_the_flow(n_d, kinks):
-    m = make_model(wavy(2, 20, 24, n_d, seed=n_d), n_d, kinks)
+    m = make_flow_model(wavy(2, 20, 24, n_d, seed=n_d), n_d, kinks)
     box = flow_aabbs(m, tile=8)
     rng = np.random.default_rng(0)
     s = rng.uniform(-1, 1, (400, n_d))
@@ -114,7 +96,7 @@ def test_aabbs_hold_the_flow(n_d, kinks):
 def test_invalid_pixels_have_no_aabb():
     valid = np.ones((2, 8, 8), bool)
     valid[1, :, 4:] = False
-    m = make_model(wavy(2, 8, 8, 2), 2, valid=valid)
+    m = make_flow_model(wavy(2, 8, 8, 2), 2, valid=valid)
     box = flow_aabbs(m)
     assert np.all(np.isnan(box[~valid])) and np.all(np.isfinite(box[valid]))
     u = tile_unions(box, 4)
@@ -145,7 +127,7 @@ def test_tile_whose_flow_stays_inside_keeps_its_bound():
     yy, xx = np.mgrid[0:64, 0:64]
     inner = (yy >= 20) & (yy < 28) & (xx >= 20) & (xx < 28)
     a[0, inner, 0, 0] = 3.0
-    m = make_model(affine(a), 1)
+    m = make_flow_model(affine(a), 1)
     bounds = flow_bounds(m, tile=16)
     bt = inverse_tile_bounds(flow_aabbs(m, tile=16), bounds.tile_b, 16)
     assert np.all(bt >= bounds.tile_b)
