@@ -12,7 +12,6 @@ from planner.rbf import factor_pilots
 from tests.helpers import make_flow_model
 
 
-
 def affine_offsets(a):
     """Offsets of the affine flow f = root + s @ A(x), A (F, H, W, n_d, 2): speed_d = |A[..., d, :]|."""
     def fn(pilots):

@@ -20,7 +20,6 @@ from planner.tiles import (
 from tests.helpers import make_flow_model
 
 
-
 def affine(a):
     """Offsets of f = root + s @ A(x), A (F, H, W, n_d, 2)."""
     def fn(pilots):
