@@ -118,4 +118,18 @@ TIME = SampleDomain(("time",))
 LENS = SampleDomain(("lens_u", "lens_v"))
 
 
-
+def rgb_weight_scene():
+    """A translating 16 x 24 image over 8 time samples aggregated into two outputs with random RGB
+    weights (some zero): (ldi, flow, plan, weights (n, 2, 3))."""
+    h, w, n = 16, 24, 8
+    rng = np.random.default_rng(4)
+    color = rng.random((1, h, w, 3)).astype(np.float32)
+    depth = np.full((1, h, w), 6.0, np.float32)
+    off = np.zeros((1, h, w, 3), np.float32)
+    off[..., 0] = 8.0
+    flow = linear_flow(TIME, depth, [off])
+    a = rng.random((n, 2, 3))
+    a[rng.random((n, 2)) < 0.3] = 0.0
+    a /= a.sum(axis=0, keepdims=True)
+    plan = chain_plan(TIME, np.arange(n) / 8.0, weights=a, names=("first", "second"))
+    return make_ldi(color, depth), flow, plan, a

@@ -15,7 +15,7 @@ from flowschema.domain import SampleDomain
 from gpu import executor as ex
 from gpu.cpu import CpuExecutor, replay, sample_state, warmup
 from usd_plugin.errors import MinwarpError
-from tests.gpu_builders import LENS, TIME, chain_plan, linear_flow, make_ldi, make_plan, square_scene
+from tests.gpu_builders import LENS, TIME, chain_plan, linear_flow, make_ldi, make_plan, rgb_weight_scene, square_scene
 
 # --- builders ------------------------------------------------------------------------------------
 
@@ -267,22 +267,12 @@ def test_stack_tree_equals_recomputing_each_sample_along_its_path():
 
 
 def test_aggregation_with_rgb_weights_renormalises_over_defined_pixels():
-    h, w, n = 16, 24, 8
-    rng = np.random.default_rng(4)
-    color = rng.random((1, h, w, 3)).astype(np.float32)
-    depth = np.full((1, h, w), 6.0, np.float32)
-    off = np.zeros((1, h, w, 3), np.float32)
-    off[..., 0] = 8.0
-    flow = linear_flow(TIME, depth, [off])
-    a = rng.random((n, 2, 3))
-    a[rng.random((n, 2)) < 0.3] = 0.0
-    a /= a.sum(axis=0, keepdims=True)
-    plan = chain_plan(TIME, np.arange(n) / 8.0, weights=a, names=("first", "second"))
+    ldi, flow, plan, _ = rgb_weight_scene()
     executor, states = record()
-    out = executor.replay(make_ldi(color, depth), flow, plan)
+    out = executor.replay(ldi, flow, plan)
     want = expected_images(states, plan)
     for o, name in enumerate(("first", "second")):
-        assert out[name].dtype == np.float32 and out[name].shape == (h, w, 4)
+        assert out[name].dtype == np.float32 and out[name].shape == ldi.depth.shape[1:] + (4,)
         assert np.allclose(out[name], want[o], atol=1e-6)
     assert np.any(out["first"][..., 3] < 1) and np.all(out["first"][..., 3] > 0)  # left border partly undefined
 

@@ -24,7 +24,7 @@ from gpu import runtime
 from gpu.cpu import CpuExecutor
 from gpu.runtime import GlExecutor
 from usd_plugin.errors import MinwarpError
-from tests.gpu_builders import LENS, TIME, chain_plan, linear_flow, make_ldi, make_plan, pixel_root, square_scene
+from tests.gpu_builders import LENS, TIME, chain_plan, linear_flow, make_ldi, make_plan, pixel_root, rgb_weight_scene, square_scene
 
 #: fraction of pixels whose NNF entry may differ between GL and CPU (see the module docstring)
 NNF_MISMATCH = 1e-4
@@ -184,20 +184,10 @@ def test_reused_stack_buffers_with_skipped_tiles_hold_no_stale_data(gl_ctx):
 
 
 def test_rgb_aggregation_weights_match_the_cpu(gl_ctx):
-    h, w, n = 16, 24, 8
-    rng = np.random.default_rng(4)
-    color = rng.random((1, h, w, 3)).astype(np.float32)
-    depth = np.full((1, h, w), 6.0, np.float32)
-    off = np.zeros((1, h, w, 3), np.float32)
-    off[..., 0] = 8.0
-    flow = linear_flow(TIME, depth, [off])
-    a = rng.random((n, 2, 3))
-    a[rng.random((n, 2)) < 0.3] = 0.0
-    a /= a.sum(axis=0, keepdims=True)
-    plan = chain_plan(TIME, np.arange(n) / 8.0, weights=a, names=("first", "second"))
-    out, _, _ = compare(gl_ctx, make_ldi(color, depth), flow, plan)
+    ldi, flow, plan, _ = rgb_weight_scene()
+    out, _, _ = compare(gl_ctx, ldi, flow, plan)
     assert np.any(out["first"][..., 3] < 1) and np.all(out["first"][..., 3] > 0)
-    prem = GlExecutor(ctx=gl_ctx, premultiplied=True).replay(make_ldi(color, depth), flow, plan)["first"]
+    prem = GlExecutor(ctx=gl_ctx, premultiplied=True).replay(ldi, flow, plan)["first"]
     assert np.allclose(prem[..., :3], out["first"][..., :3] * out["first"][..., 3:], atol=1e-6)
 
 
