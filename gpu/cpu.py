@@ -5,7 +5,7 @@ Per step i >= 1 (sample ``s_i`` from its parent on the traversal stack):
 1. **Request** (§5.3.1): the forward flow ``f(0, s_i)`` of every flow layer, float32 like the
    GPU (``root + sum_k c_k(s_i) weights[..., k, :]``, summed in pilot order), then per source
    pixel the 2x2 Jacobian from differences of neighbouring pixels and the magnification m, the
-   larger |eigenvalue| of J (the modulus of a complex pair), clamped to
+   half-width of the bounding box of the warped pixel ``J [-1/2, 1/2]^2``, clamped to
    [:data:`~gpu.executor.M_MIN`, :data:`~gpu.executor.M_MAX`]. Differences are central; where
    forward and backward differences disagree by more than
    :data:`~gpu.executor.JACOBIAN_JUMP` px (a discontinuity within the layer) the smaller
@@ -127,7 +127,8 @@ def _difference(flow, f, i, i_f, i_b, has_f, has_b, jump, ux, uy):
 @njit(parallel=True, cache=False)
 def _jacobian(flow, valid, jac, cand, h, w, jump, m_min, m_max):
     """jac (F, N, 4) float32 = (df_x/dx, df_x/dy, df_y/dx, df_y/dy); cand (F, N, 4) float32 =
-    (q_x, q_y, q_z, m): the flow and magnification packed for the search, m = 0 where invalid
+    (q_x, q_y, q_z, m): the flow and magnification (the footprint's bounding half-width, see
+    :mod:`gpu.executor`) packed for the search, m = 0 where invalid
     (no output pixel accepts it: the validity test is the acceptance test)."""
     n_f = valid.shape[0]
     for fy in prange(n_f * h):
@@ -153,14 +154,7 @@ def _jacobian(flow, valid, jac, cand, h, w, jump, m_min, m_max):
             jac[f, i, 1] = b
             jac[f, i, 2] = c
             jac[f, i, 3] = d
-            half = 0.5 * (a + d)
-            det = a * d - b * c
-            disc = half * half - det
-            if disc >= 0.0:
-                s = math.sqrt(disc)
-                m = max(abs(half + s), abs(half - s))
-            else:
-                m = math.sqrt(max(det, 0.0))  # complex pair: |lambda| = sqrt(det)
+            m = 0.5 * max(abs(a) + abs(b), abs(c) + abs(d))  # the footprint's bounding half-width
             if not (m >= m_min):  # also NaN
                 m = m_min
             if m > m_max:
@@ -375,9 +369,10 @@ def _fetch_vis(vis, k, li, base, w, w00, w01, w10, w11):
 
 @njit(parallel=True, cache=False)
 def _shade(flow, jac, nnf, h, w, n_surface, shadow_index, color, albedo, irr, vis, depth, coverage,
-           light_w, lit, subpixel, kappa, ztol, out_rgb, out_defined, out_layer, out_src):
-    """Per pixel: the surface layer the candidate order picks, and its radiance (see module).
-    Texels of zero weight are never read (their index may lie outside the image)."""
+           light_w, lit, subpixel, kappa, ztol, escapes, out_rgb, out_defined, out_covered, out_layer, out_src):
+    """Per pixel: the surface layer the candidate order picks, and its radiance (see module);
+    no candidate: the environment (defined, not covered, black) where the root ray escapes,
+    else undefined. Texels of zero weight are never read (their index may lie outside the image)."""
     n_l = light_w.shape[0]
     inv_pi = 1.0 / math.pi
     for y in prange(h):
@@ -403,12 +398,14 @@ def _shade(flow, jac, nnf, h, w, n_surface, shadow_index, color, albedo, irr, vi
             out_layer[i] = best_k
             out_src[i] = best
             if best < 0:
-                out_defined[i] = False
+                out_defined[i] = escapes[i]
+                out_covered[i] = False
                 out_rgb[i, 0] = 0.0
                 out_rgb[i, 1] = 0.0
                 out_rgb[i, 2] = 0.0
                 continue
             out_defined[i] = True
+            out_covered[i] = True
             k = best_k
             base, w0, w1, w2, w3 = _subpixel(flow, jac, k, best, h, w, cx, cy, depth, coverage, k, ztol, subpixel)
             c0, c1, c2 = _fetch3(color, k, base, w, w0, w1, w2, w3)
@@ -435,13 +432,18 @@ def _shade(flow, jac, nnf, h, w, n_surface, shadow_index, color, albedo, irr, vi
 
 
 @njit(parallel=True, cache=False)
-def _accumulate(rgb, defined, h, w, outputs, weights, acc_rgb, acc_w):
-    """acc_rgb[o] += a * rgb, acc_w[o] += a over defined pixels, for every (o, a) of the row."""
+def _accumulate(rgb, defined, covered, h, w, outputs, weights, acc_rgb, acc_w, acc_cov):
+    """acc_rgb[o] += a * rgb, acc_w[o] += a over defined pixels, acc_cov[o] += mean(a) over
+    covered ones, for every (o, a) of the row."""
     n = outputs.shape[0]
     n_c = weights.shape[1]
     for y in prange(h):
         for j in range(n):
             o = outputs[j]
+            a_mean = 0.0
+            for c in range(n_c):
+                a_mean += weights[j, c]
+            a_mean /= n_c
             for i in range(y * w, y * w + w):
                 if not defined[i]:
                     continue
@@ -449,6 +451,8 @@ def _accumulate(rgb, defined, h, w, outputs, weights, acc_rgb, acc_w):
                     acc_rgb[o, i, c] += weights[j, c if n_c == 3 else 0] * np.float64(rgb[i, c])
                 for c in range(n_c):
                     acc_w[o, i, c] += weights[j, c]
+                if covered[i]:
+                    acc_cov[o, i] += a_mean
 
 
 # --- executor ------------------------------------------------------------------------------------
@@ -462,8 +466,9 @@ class SampleState:
     ``nnf`` / ``depth`` (F, H, W) per flow layer (sorted layers, flat source index, -1
     undefined); ``flow`` (F, H, W, 3) and ``magnification`` (F, H, W; 0 where invalid) of the request;
     ``pick_layer`` / ``pick_src`` (H, W): the surface flow layer (= sorted layer) and source
-    the pixel shows; ``rgb`` (H, W, 3) float32, ``defined`` (H, W); ``active`` the searched
-    tiles; ``scene`` the :class:`~gpu.executor.Prepared` layers.
+    the pixel shows; ``rgb`` (H, W, 3) float32, ``defined`` (H, W) and ``covered`` (H, W: a
+    surface, not the environment); ``active`` the searched tiles; ``scene`` the
+    :class:`~gpu.executor.Prepared` layers.
     """
 
     index: int
@@ -479,6 +484,7 @@ class SampleState:
     defined: np.ndarray
     active: np.ndarray
     scene: ex.Prepared
+    covered: np.ndarray | None = None
 
     def nnf_yx(self) -> np.ndarray:
         """(F, H, W, 2) int32 (row, column) of every NNF entry, -1 where undefined."""
@@ -546,12 +552,14 @@ class CpuExecutor:
         mag = cand[..., 3]  # a view: the magnification, 0 where invalid
         rgb = np.empty((h, w, 3), np.float32)
         defined = np.empty((h, w), np.bool_)
+        covered = np.empty((h, w), np.bool_)
         pick_layer = np.empty((h, w), np.int32)
         pick_src = np.empty((h, w), np.int32)
         n_o = plan.n_outputs
         n_c = 3 if np.ndim(plan.aggregation[2]) == 2 else 1
         acc_rgb = np.zeros((n_o, h, w, 3), np.float64)
         acc_w = np.zeros((n_o, h, w, n_c), np.float64)
+        acc_cov = np.zeros((n_o, h, w), np.float64)
         total = np.zeros((n_o, n_c), np.float64)
 
         n_px = h * w
@@ -560,7 +568,8 @@ class CpuExecutor:
         valid_f, flow_f, jac_f, cand_f = flat(scene.valid), flat(flow_now), flat(jac), flat(cand)
         ldi_f = [flat(a) for a in (scene.color, scene.albedo, scene.irradiance, scene.visibility,
                                    scene.depth, scene.coverage)]
-        rgb_f, defined_f = rgb.reshape(n_px, 3), defined.reshape(n_px)
+        rgb_f, defined_f, covered_f = rgb.reshape(n_px, 3), defined.reshape(n_px), covered.reshape(n_px)
+        escapes_f = scene.escapes.reshape(n_px)
         layer_f, src_f = pick_layer.reshape(n_px), pick_src.reshape(n_px)
         acc_rgb_f, acc_w_f = acc_rgb.reshape(n_o, n_px, 3), acc_w.reshape(n_o, n_px, n_c)
         root_nnf = scene.identity_nnf
@@ -596,11 +605,12 @@ class CpuExecutor:
             lw = ex.light_weights(ldi, flow.domain, plan.samples[i])[: scene.n_lights]
             _shade(flow_f, jac_f, flat(nnf), h, w, scene.n_layers, scene.shadow_index, *ldi_f,
                    np.ascontiguousarray(lw, np.float64), scene.lit, self.subpixel, kappa, ztol,
-                   rgb_f, defined_f, layer_f, src_f)
+                   escapes_f, rgb_f, defined_f, covered_f, layer_f, src_f)
             t3 = time.perf_counter()
             outs, vals = ex.aggregation_row(plan, i)
             if outs.size:
-                _accumulate(rgb_f, defined_f, h, w, outs, vals, acc_rgb_f, acc_w_f)
+                _accumulate(rgb_f, defined_f, covered_f, h, w, outs, vals, acc_rgb_f, acc_w_f,
+                            acc_cov.reshape(n_o, n_px))
                 np.add.at(total, outs, vals)
             t4 = time.perf_counter()
             timing["request"] += t1 - t0
@@ -609,7 +619,7 @@ class CpuExecutor:
             timing["aggregate"] += t4 - t3
             if self.on_sample is not None:
                 self.on_sample(SampleState(i, step.parent, plan.samples[i], nnf, depth, flow_now, mag,
-                                           pick_layer, pick_src, rgb, defined, active, scene))
+                                           pick_layer, pick_src, rgb, defined, active, scene, covered))
             for r in step.release:
                 buf = states.pop(r, None)
                 if buf is not None and buf[0] is not root_nnf:
@@ -620,7 +630,7 @@ class CpuExecutor:
                 pool.append((nnf, depth))
             peak = max(peak, len(states))
 
-        images = ex.finalize(acc_rgb, acc_w, total, self.premultiplied)
+        images = ex.finalize(acc_rgb, acc_w, total, self.premultiplied, acc_cov=acc_cov)
         if stats is not None:
             n_warp = max(n_steps - 1, 0)
             stats.update({

@@ -18,7 +18,11 @@ Conventions (both executors):
   :attr:`Prepared.layer_of` maps back to the LDI's own layer numbers.
 - **Candidate order.** A source r (valid in its layer) at sample s is *accepted* for output
   pixel x when ``||x - q||_inf < m(r)``, with ``q = f(0, s)(r)`` and m the magnification at
-  r (§5.3.1, :data:`M_MIN`..:data:`M_MAX`). Among accepted candidates the smallest
+  r (§5.3.1): the half-width of the bounding box of the warped pixel ``J [-1/2, 1/2]^2``,
+  ``m = max(|J_xx| + |J_xy|, |J_yx| + |J_yy|) / 2`` clamped to :data:`M_MIN`..:data:`M_MAX`. A
+  source covers its own footprint and no more (a larger m, such as J's spectral radius, grows
+  every silhouette by up to half a pixel and over-covers motion-blurred edges; measured on
+  Dancing Dummies at 128 x 128 it put the coverage 0.05 too high on 5 % of the pixels). Among accepted candidates the smallest
   ``key = q_z + DISTANCE_WEIGHT * |q_z| * ||x - q||_2`` wins, ties to the smaller flat source
   index: nearest depth wins (Alg. 1, 2), and on one surface (depths within a few per cent) the
   source that lands closest to x. The key is a function of the current sample's flow alone, so
@@ -26,10 +30,17 @@ Conventions (both executors):
   The comparison runs in float64 on the float32 flow. The same order picks the surface layer of
   a pixel across layers (the z-test between layers: occlusion). :func:`forward_splat_reference`
   is the brute-force optimum under this order.
-- **Aggregation** (§5.4): output o accumulates ``A[i, o] * rgb_i`` and ``A[i, o]`` over the
-  samples where the pixel is defined (per channel for RGB weights); RGB is the renormalised mean
-  over defined samples (straight, not premultiplied), alpha the A-weighted fraction of samples
-  where the pixel is defined (coverage). Float64 accumulators, float32 RGBA out.
+- **Environment.** A root ray that passes every surface of the LDI (fewer covered layers than
+  the LDI has, :attr:`Prepared.escapes`) ends in the empty environment: black, coverage 0, as
+  the ground truth sees a ray that hits nothing. At a sample where no surface layer has an
+  accepted candidate for x, x shows the environment when x's root ray escapes; otherwise x is
+  *undefined* (a disocclusion of something the LDI did not capture).
+- **Aggregation** (§5.4): output o accumulates ``A[i, o] * rgb_i``, ``A[i, o]`` and
+  ``A[i, o] * coverage_i`` over the samples where the pixel is defined (per channel for RGB
+  weights; coverage with the channel mean): undefined samples are left out and the weights
+  renormalised over the defined ones. RGB is the mean over covered samples (straight; the
+  premultiplied form is the mean over defined samples, the environment counting black), alpha
+  the coverage fraction of the defined samples. Float64 accumulators, float32 RGBA out.
 """
 
 from __future__ import annotations
@@ -47,8 +58,9 @@ from usd_plugin.errors import MinwarpError
 
 #: weight of the landing distance (pixels) against depth in the candidate key (relative depth)
 DISTANCE_WEIGHT = 0.02
-#: magnification bounds (the acceptance half-width, pixels)
-M_MIN = 0.5
+#: magnification bounds (the acceptance half-width, pixels); M_MIN a hair over half a pixel, so
+#: a source landing exactly half-way between two pixels is accepted by both (the key decides)
+M_MIN = 0.5 + 2.0**-10
 M_MAX = 8.0
 #: one-sided differences are used for the Jacobian where forward and backward differences
 #: disagree by more than this (pixels): a discontinuity of the layer (an occlusion edge)
@@ -145,6 +157,7 @@ class Prepared:
     flow_layer: np.ndarray  # (F,) int32: sorted LDI layer whose pixels the flow layer moves
     flow_light: np.ndarray  # (F,) int32: light of a shadow layer, -1 for surfaces
     shadow_index: np.ndarray  # (L, n_l) int32
+    escapes: np.ndarray  # (H, W) bool: the root ray passes every LDI surface (see the module)
     sorted: bool = True
     extra: dict = field(default_factory=dict)
 
@@ -236,7 +249,8 @@ def prepare(ldi: Ldi, flow: FlowModel, sort: bool = True) -> Prepared:
         depth=f32(depth), coverage=np.ascontiguousarray(coverage), layer_of=src,
         root=f32(root), weights=f32(weights), valid=np.ascontiguousarray(valid),
         flow_kind=np.asarray(kinds, np.int8), flow_layer=np.asarray(layers, np.int32),
-        flow_light=np.asarray(lights, np.int32), shadow_index=shadow_index, sorted=not identity,
+        flow_light=np.asarray(lights, np.int32), shadow_index=shadow_index,
+        escapes=np.ascontiguousarray(cov.sum(axis=0) < n_layers), sorted=not identity,
     )
 
 
@@ -394,28 +408,44 @@ def aggregation_row(plan: Plan, i: int) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(indices[a:b], np.int64), np.ascontiguousarray(vals)
 
 
-def accumulate_numpy(acc_rgb, acc_w, rgb, defined, outputs, weights) -> None:
-    """NumPy form of the per-sample accumulation (the CPU executor does it with numba)."""
+def accumulate_numpy(acc_rgb, acc_w, rgb, defined, outputs, weights, covered=None, acc_cov=None) -> None:
+    """NumPy form of the per-sample accumulation (the CPU executor does it with numba).
+
+    ``covered`` (H, W) bool and ``acc_cov`` (n_o, H, W) add the coverage accumulator; rgb is 0
+    where a defined pixel is not covered (the environment)."""
     d = defined[..., None].astype(np.float64)
     for o, a in zip(outputs, weights):
         aw = a[None, None, :] * d
         acc_rgb[o] += aw * rgb if a.size == 3 else aw * rgb.astype(np.float64)
         acc_w[o] += aw
+        if acc_cov is not None:
+            acc_cov[o] += float(np.mean(a)) * (defined & covered)
 
 
-def finalize(acc_rgb: np.ndarray, acc_w: np.ndarray, total: np.ndarray, premultiplied: bool = False) -> np.ndarray:
+def finalize(acc_rgb: np.ndarray, acc_w: np.ndarray, total: np.ndarray, premultiplied: bool = False,
+             acc_cov: np.ndarray | None = None) -> np.ndarray:
     """(n_o, H, W, 4) float32 RGBA from the accumulators: acc_rgb (n_o, H, W, 3), acc_w
-    (n_o, H, W, C) and total (n_o, C) = sum of A over the replayed samples."""
+    (n_o, H, W, C) and total (n_o, C) = sum of A over the replayed samples.
+
+    With ``acc_cov`` (n_o, H, W), the minimal-warp executors' form (module docstring): alpha =
+    acc_cov / mean(acc_w), undefined samples renormalised away. Without it (the forward-warping
+    competitors, which cannot tell a hole from the environment): alpha = mean(acc_w) / total,
+    every sample that leaves the pixel empty counting as empty.
+    """
     w = np.broadcast_to(acc_w, acc_rgb.shape)
-    rgb = np.divide(acc_rgb, w, out=np.zeros_like(acc_rgb), where=w > 0)
+    premult = np.divide(acc_rgb, w, out=np.zeros_like(acc_rgb), where=w > 0)
+    w_mean = acc_w.mean(axis=-1)
+    if acc_cov is not None:
+        alpha = np.divide(acc_cov, w_mean, out=np.zeros(w_mean.shape), where=w_mean > 0)
+        alpha = np.clip(alpha, 0.0, 1.0)
+        rgb = np.divide(premult, alpha[..., None], out=np.zeros_like(premult), where=alpha[..., None] > 0)
+        out = premult if premultiplied else rgb
+        return np.concatenate([out, alpha[..., None]], axis=-1).astype(np.float32)
     mean_total = total.mean(axis=-1)
-    alpha = np.divide(
-        acc_w.mean(axis=-1), mean_total[:, None, None], out=np.zeros(acc_w.shape[:3]),
-        where=mean_total[:, None, None] > 0,
-    )
+    alpha = np.divide(w_mean, mean_total[:, None, None], out=np.zeros(w_mean.shape),
+                      where=mean_total[:, None, None] > 0)
     alpha = np.clip(alpha, 0.0, 1.0)
-    if premultiplied:
-        rgb = rgb * alpha[..., None]
+    rgb = premult * alpha[..., None] if premultiplied else premult
     return np.concatenate([rgb, alpha[..., None]], axis=-1).astype(np.float32)
 
 

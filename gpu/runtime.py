@@ -15,8 +15,8 @@ arrays (GLSL in ``gpu/shaders``, loaded through :func:`gpu.shaders.source`):
    ``copy_tiles.glsl`` on the others: every step writes a complete NNF set from its parent's, so
    a reused buffer never shows stale tiles (the ping-pong pitfall of issue 5).
 4. ``shade.glsl``: layer pick, sub-pixel fetch, shadow layers (double precision).
-5. ``aggregate.glsl``: ``A[i, o] * rgb`` and ``A[i, o]`` accumulated in the shader into two
-   RGBA32F images per output (no global blending); renormalised on readback by
+5. ``aggregate.glsl``: ``A[i, o] * rgb``, ``A[i, o] * coverage`` and ``A[i, o]`` accumulated
+   in the shader into two RGBA32F images per output (no global blending); renormalised on readback by
    :func:`gpu.executor.finalize`. The accumulators are float32 (the CPU's are float64).
 
 The traversal stack lives on the GPU: one NNF buffer pair (int32 NNF, float32 depth, all flow
@@ -243,6 +243,7 @@ class _Replay:
         self.b_params = mk(reserve=8 * self.n_lights_arr + len(self.shadow_bytes), what="shading parameters")
         self.b_rgba = mk(reserve=n * 16, what="shaded image")
         self.b_pick = mk(reserve=n * 8, what="layer picks")
+        self.b_escapes = mk(sc.escapes.reshape(n).astype(np.int32), what="environment mask")
         self.b_tiles = mk(reserve=4 * self.clusters.size, what="tile list")
         root_nnf = sc.identity_nnf.reshape(n_f, n)
         root_depth = np.where(sc.valid, sc.root[..., 2], np.float32(np.inf)).astype(np.float32).reshape(n_f, n)
@@ -339,6 +340,7 @@ class _Replay:
         self.b_params.bind_to_storage_buffer(5)
         self.b_rgba.bind_to_storage_buffer(6)
         self.b_pick.bind_to_storage_buffer(7)
+        self.b_escapes.bind_to_storage_buffer(8)
         p = self.p_shade
         p["u_w"].value, p["u_h"].value = self.w, self.h
         p.run(*self._grid(self.n))
@@ -373,7 +375,7 @@ class _Replay:
             flow=np.ascontiguousarray(cand[..., :3]), magnification=np.ascontiguousarray(cand[..., 3]),
             pick_layer=pick[..., 0].copy(), pick_src=pick[..., 1].copy(),
             rgb=np.ascontiguousarray(rgba[..., :3]), defined=rgba[..., 3] != 0, active=active.copy(),
-            scene=self.scene,
+            scene=self.scene, covered=rgba[..., 3] == 1,
         )
 
     def finish(self):
@@ -429,10 +431,12 @@ class _Replay:
             peak = max(peak, len(states))
         acc_rgb = np.zeros((n_o, self.h, self.w, 3), np.float64)
         acc_w = np.zeros((n_o, self.h, self.w, n_c), np.float64)
+        acc_cov = np.zeros((n_o, self.h, self.w), np.float64)
         for o, (t_rgb, t_w) in enumerate(self.acc):
-            acc_rgb[o] = np.frombuffer(t_rgb.read(), np.float32).reshape(self.h, self.w, 4)[..., :3]
+            rgbc = np.frombuffer(t_rgb.read(), np.float32).reshape(self.h, self.w, 4)
+            acc_rgb[o], acc_cov[o] = rgbc[..., :3], rgbc[..., 3]
             acc_w[o] = np.frombuffer(t_w.read(), np.float32).reshape(self.h, self.w, 4)[..., :n_c]
-        images = ex.finalize(acc_rgb, acc_w, total, self.o.premultiplied)
+        images = ex.finalize(acc_rgb, acc_w, total, self.o.premultiplied, acc_cov=acc_cov)
         n_warp = max(n_steps - 1, 0)
         info = {
             "executor": self.o.name, "steps": n_steps, "n_samples": plan.n_samples, "flow_layers": self.n_f,

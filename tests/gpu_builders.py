@@ -114,6 +114,31 @@ def square_scene(h=48, w=48, box=(16, 32, 12, 28), seed=0):
     return make_ldi(color, depth), inside, bg, fg
 
 
+def environment_scene(h=12, w=40, n=8):
+    """Two squares (8 px wide, depth 5) moving +1 px per sample: the left one over empty space
+    (its root rays pass it and escape to the environment), the right one in front of a second
+    square (depth 7, moving with it) on a static plane (depth 9) that the LDI does not hold
+    behind them (both layers covered: those rays do not escape). ``(ldi, flow, plan, x0, x1)``
+    with x0, x1 the squares' left edges."""
+    depth = np.full((2, h, w), np.inf, np.float32)
+    color = np.zeros((2, h, w, 3), np.float32)
+    x0, x1 = 4, 24
+    red, green, blue = (0.9, 0.2, 0.1), (0.1, 0.8, 0.2), (0.1, 0.3, 0.8)
+    depth[0, :, x0:x0 + 8] = 5.0
+    color[0, :, x0:x0 + 8] = red
+    depth[0, :, x1:] = 9.0
+    color[0, :, x1:] = blue
+    depth[0, :, x1:x1 + 8] = 5.0
+    color[0, :, x1:x1 + 8] = red
+    depth[1, :, x1:x1 + 8] = 7.0
+    color[1, :, x1:x1 + 8] = green
+    move = np.zeros((2, h, w, 3), np.float32)
+    move[..., 0] = np.where(depth < 9.0, 8.0, 0.0)  # the squares: +1 px per 1/8 of time
+    flow = linear_flow(TIME, depth, [move])
+    plan = chain_plan(TIME, np.arange(n) / 8.0)
+    return make_ldi(color, depth), flow, plan, x0, x1
+
+
 TIME = SampleDomain(("time",))
 LENS = SampleDomain(("lens_u", "lens_v"))
 

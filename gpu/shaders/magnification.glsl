@@ -1,7 +1,8 @@
 #version 430
 // Magnification pass (paper §5.3.1): per source pixel the 2x2 Jacobian of the flow from
 // differences of neighbours (central; one-sided across a jump > JUMP_D px or a missing neighbour)
-// and m = the larger |eigenvalue| clamped to [M_MIN_D, M_MAX_D]; m = 0 where invalid.
+// and m = the half-width of the bounding box of the warped pixel J [-1/2, 1/2]^2, clamped to
+// [M_MIN_D, M_MAX_D]; m = 0 where invalid.
 // Double precision like the CPU executor (gpu/cpu.py _jacobian).
 #include "common.glsl"
 #include "dispatch.glsl"
@@ -51,16 +52,8 @@ void main() {
                           y > 0 && valid[base + i - u_w] != 0, dvec2(0.0LF, 1.0LF));
     double a = ac.x, c = ac.y, b = bd.x, d = bd.y;
     jac[base + i] = vec4(float(a), float(b), float(c), float(d));
-    precise double half_ = 0.5LF * (a + d);
-    precise double det = a * d - b * c;
-    precise double disc = half_ * half_ - det;
-    double m;
-    if (disc >= 0.0LF) {
-        precise double s = sqrt(disc);
-        m = max(abs(half_ + s), abs(half_ - s));
-    } else {
-        m = sqrt(max(det, 0.0LF));  // complex pair: |lambda| = sqrt(det)
-    }
+    // half-width of the bounding box of the pixel's footprint J [-1/2, 1/2]^2
+    precise double m = 0.5LF * max(abs(a) + abs(b), abs(c) + abs(d));
     if (!(m >= M_MIN_D)) m = M_MIN_D;
     if (m > M_MAX_D) m = M_MAX_D;
     cand[base + i].w = float(m);

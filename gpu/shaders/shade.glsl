@@ -4,6 +4,8 @@
 // source r + J^-1 (x - q) (offset clamped to +-1 px, bilinear over the 2x2 texels of the same
 // layer that are covered and within ZTOL_D relative depth, weights renormalised); lit: the LDI
 // colour plus albedo/pi * sum_l E_l (w_l V'_l - V_l), V'_l through the shadow layer's NNF.
+// No candidate: the environment (w = 2: defined, not covered, black) where the root ray escapes,
+// else undefined (w = 0); a surface has w = 1.
 // Double precision like the CPU executor. Defines: N_SURFACE, N_LIGHTS (>= 1 for the arrays),
 // N_LIGHTS_USED, LIT, SUBPIXEL, ZTOL_D, INV_PI_D.
 #include "common.glsl"
@@ -21,6 +23,7 @@ layout(std430, binding = 5) readonly buffer Params {
 };
 layout(std430, binding = 6) writeonly buffer OutRgba { vec4 out_rgba[]; };  // (N,): rgb, defined
 layout(std430, binding = 7) writeonly buffer OutPick { ivec2 out_pick[]; }; // (N,): surface layer, source
+layout(std430, binding = 8) readonly buffer Escapes { int escapes[]; };     // (N,): root ray escapes
 
 uniform int u_w;
 uniform int u_h;
@@ -106,7 +109,7 @@ void main() {
     }
     out_pick[i] = ivec2(best_k, best);
     if (best < 0) {
-        out_rgba[i] = vec4(0.0);
+        out_rgba[i] = vec4(0.0, 0.0, 0.0, escapes[i] != 0 ? 2.0 : 0.0);
         return;
     }
     int k = best_k;

@@ -15,7 +15,8 @@ from flowschema.domain import SampleDomain
 from gpu import executor as ex
 from gpu.cpu import CpuExecutor, replay, sample_state, warmup
 from usd_plugin.errors import MinwarpError
-from tests.gpu_builders import LENS, TIME, chain_plan, linear_flow, make_ldi, make_plan, rgb_weight_scene, square_scene
+from tests.gpu_builders import (LENS, TIME, chain_plan, environment_scene, linear_flow, make_ldi, make_plan,
+                                rgb_weight_scene, square_scene)
 
 # --- builders ------------------------------------------------------------------------------------
 
@@ -27,14 +28,14 @@ def record(**options):
     def keep(st):
         states.append(dict(i=st.index, nnf=st.nnf.copy(), depth=st.depth.copy(), flow=st.flow.copy(),
                            mag=st.magnification.copy(), rgb=st.rgb.copy(), defined=st.defined.copy(),
-                           pick_layer=st.pick_layer.copy(), pick_src=st.pick_src.copy(),
+                           covered=st.covered.copy(), pick_layer=st.pick_layer.copy(), pick_src=st.pick_src.copy(),
                            pick_ldi=st.pick_ldi_layer(), active=st.active.copy(), scene=st.scene))
 
     return CpuExecutor(on_sample=keep, **options), states
 
 
 def expected_images(states, plan):
-    """Aggregation by hand from the per-sample images: (n_o, H, W, 4)."""
+    """Aggregation by hand from the per-sample images (straight RGB): (n_o, H, W, 4)."""
     a = plan.aggregation_dense()
     if a.ndim == 2:
         a = np.repeat(a[..., None], 3, axis=-1)
@@ -42,15 +43,17 @@ def expected_images(states, plan):
     h, w = states[0]["defined"].shape
     num = np.zeros((n_o, h, w, 3))
     den = np.zeros((n_o, h, w, 3))
-    tot = np.zeros((n_o, 3))
+    cov = np.zeros((n_o, h, w))
     for st in states:
         d = st["defined"][..., None].astype(np.float64)
         for o in range(n_o):
             num[o] += a[st["i"], o] * d * st["rgb"]
             den[o] += a[st["i"], o] * d
-            tot[o] += a[st["i"], o]
-    rgb = np.divide(num, den, out=np.zeros_like(num), where=den > 0)
-    alpha = den.mean(-1) / tot.mean(-1)[:, None, None]
+            cov[o] += a[st["i"], o].mean() * (st["defined"] & st["covered"])
+    premult = np.divide(num, den, out=np.zeros_like(num), where=den > 0)
+    dm = den.mean(-1)
+    alpha = np.divide(cov, dm, out=np.zeros_like(cov), where=dm > 0)
+    rgb = np.divide(premult, alpha[..., None], out=np.zeros_like(premult), where=alpha[..., None] > 0)
     return np.concatenate([rgb, alpha[..., None]], axis=-1)
 
 
@@ -116,8 +119,32 @@ def test_translation_chain_shifts_by_n_without_accumulating_error():
         num[ok] += color[0][yy[ok], xx[ok] - i]
         cnt[ok] += 1
     assert np.allclose(out[..., :3], num / cnt[..., None], atol=1e-6)
-    assert np.allclose(out[..., 3], cnt / n, atol=1e-7)
+    assert np.allclose(out[..., 3], 1.0, atol=1e-7)
     assert stats["steps"] == n and stats["tile_searched_fraction"] == 1.0
+
+
+def test_environment_counts_as_empty_and_holes_are_renormalised():
+    ldi, flow, plan, x0, x1 = environment_scene()
+    n = plan.n_samples
+    executor, states = record()
+    out = executor.replay(ldi, flow, plan)["beauty"]
+    scene = states[0]["scene"]
+    assert scene.escapes[:, :x1].all() and not scene.escapes[:, x1:x1 + 8].any() and scene.escapes[:, x1 + 8:].all()
+    for x in range(x0, x0 + 8 + n - 1):
+        # over empty space: alpha = the fraction of samples the square covers x, RGB the square's
+        frac = sum(x0 + i <= x < x0 + 8 + i for i in range(n)) / n
+        assert np.allclose(out[:, x, 3], frac, atol=1e-6), x
+        assert np.allclose(out[:, x, :3], (0.9, 0.2, 0.1), atol=1e-6)
+    for st in states[1:]:
+        i = st["i"]
+        assert st["defined"][:, x0:x0 + i].all() and not st["covered"][:, x0:x0 + i].any()  # environment
+        assert not st["defined"][:, x1:x1 + i].any()  # a disocclusion the LDI did not capture
+    # the disocclusion is left out: the right square's trail keeps alpha 1 and the square's colour
+    assert np.allclose(out[:, x1:, 3], 1.0, atol=1e-6)
+    assert np.allclose(out[:, x1:x1 + 8, :3], (0.9, 0.2, 0.1), atol=1e-6)
+    premult = CpuExecutor(premultiplied=True).replay(ldi, flow, plan)["beauty"]
+    assert np.allclose(premult[..., :3], out[..., :3] * out[..., 3:], atol=1e-6)
+
 
 
 def test_subpixel_fetch_follows_the_local_inverse_of_the_flow():
@@ -164,8 +191,8 @@ def test_occlusion_aware_search_matches_the_forward_splat_optimum(sort):
         assert np.mean(ref[either] == st["nnf"][either]) > 0.999
         # the picked LDI pixel against a z-buffered splat of every LDI pixel (original layers)
         f = flow.evaluate(plan.samples[st["i"]], dtype=np.float32)
-        assert np.all(st["mag"][scene.valid] == 1.0)
-        ref_nnf, _ = ex.forward_splat_reference(f, np.ones(f.shape[:3], np.float32), flow.valid)
+        assert np.all(st["mag"][scene.valid] == np.float32(ex.M_MIN))  # a rigid shift: the pixel's own footprint
+        ref_nnf, _ = ex.forward_splat_reference(f, np.full(f.shape[:3], ex.M_MIN, np.float32), flow.valid)
         ref_layer, ref_src = ex.pick_layers(f, ref_nnf, range(2))
         defined = ref_layer >= 0
         assert np.array_equal(defined, st["defined"])
@@ -274,7 +301,9 @@ def test_aggregation_with_rgb_weights_renormalises_over_defined_pixels():
     for o, name in enumerate(("first", "second")):
         assert out[name].dtype == np.float32 and out[name].shape == ldi.depth.shape[1:] + (4,)
         assert np.allclose(out[name], want[o], atol=1e-6)
-    assert np.any(out["first"][..., 3] < 1) and np.all(out["first"][..., 3] > 0)  # left border partly undefined
+    # the left border is undefined in some samples: renormalised away (every root ray hits the
+    # LDI's one surface, so nothing there is the environment)
+    assert np.all(out["first"][..., 3] == 1.0)
 
 
 def test_progressive_replay_gives_a_valid_image_close_to_the_full_one():

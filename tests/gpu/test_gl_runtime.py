@@ -24,7 +24,8 @@ from gpu import runtime
 from gpu.cpu import CpuExecutor
 from gpu.runtime import GlExecutor
 from usd_plugin.errors import MinwarpError
-from tests.gpu_builders import LENS, TIME, chain_plan, linear_flow, make_ldi, make_plan, pixel_root, rgb_weight_scene, square_scene
+from tests.gpu_builders import (LENS, TIME, chain_plan, environment_scene, linear_flow, make_ldi, make_plan, pixel_root,
+                                rgb_weight_scene, square_scene)
 
 #: fraction of pixels whose NNF entry may differ between GL and CPU (see the module docstring)
 NNF_MISMATCH = 1e-4
@@ -42,7 +43,8 @@ def states_of(executor_cls, ctx=None, **options):
     def keep(st):
         got.append(dict(i=st.index, nnf=st.nnf.copy(), depth=st.depth.copy(), flow=st.flow.copy(),
                         mag=st.magnification.copy(), rgb=st.rgb.copy(), defined=st.defined.copy(),
-                        pick_layer=st.pick_layer.copy(), pick_src=st.pick_src.copy(), active=st.active.copy()))
+                        covered=st.covered.copy(), pick_layer=st.pick_layer.copy(), pick_src=st.pick_src.copy(),
+                        active=st.active.copy()))
 
     kw = dict(ctx=ctx) if executor_cls is GlExecutor else {}
     return executor_cls(on_sample=keep, **kw, **options), got
@@ -66,7 +68,7 @@ def compare(ctx, ldi, flow, plan, progressive=1.0, **options):
         assert np.array_equal(g["nnf"], c["nnf"])  # observed: identical on every scene here
         same = g["nnf"] == c["nnf"]
         assert np.array_equal(g["depth"][same], c["depth"][same])
-        assert np.array_equal(g["defined"], c["defined"])
+        assert np.array_equal(g["defined"], c["defined"]) and np.array_equal(g["covered"], c["covered"])
         assert np.array_equal(g["pick_layer"], c["pick_layer"]) and np.array_equal(g["pick_src"], c["pick_src"])
         assert np.allclose(g["rgb"], c["rgb"], atol=RGB_ATOL, rtol=0)
     assert out_gl.keys() == out_cpu.keys()
@@ -186,9 +188,16 @@ def test_reused_stack_buffers_with_skipped_tiles_hold_no_stale_data(gl_ctx):
 def test_rgb_aggregation_weights_match_the_cpu(gl_ctx):
     ldi, flow, plan, _ = rgb_weight_scene()
     out, _, _ = compare(gl_ctx, ldi, flow, plan)
-    assert np.any(out["first"][..., 3] < 1) and np.all(out["first"][..., 3] > 0)
+    assert np.allclose(out["first"][..., 3], 1.0, atol=OUT_ATOL)  # border disocclusions renormalised away
     prem = GlExecutor(ctx=gl_ctx, premultiplied=True).replay(ldi, flow, plan)["first"]
     assert np.allclose(prem[..., :3], out["first"][..., :3] * out["first"][..., 3:], atol=1e-6)
+
+
+def test_environment_and_holes_match_the_cpu(gl_ctx):
+    ldi, flow, plan, x0, x1 = environment_scene()
+    out, _, _ = compare(gl_ctx, ldi, flow, plan)
+    alpha = out["beauty"][..., 3]
+    assert 0.0 < alpha[0, x0 + 8 + 3] < 1.0 and alpha[0, x1 + 3] == 1.0  # over empty space, over a hole
 
 
 def test_shadow_layers_match_the_cpu(gl_ctx):
