@@ -1,0 +1,13 @@
+"""Competitor renderers of the paper's comparison (§6.2, Table 1), for benchmarks and tests.
+
+- :mod:`gpu.competitors.splat` point splatting, :mod:`~gpu.competitors.grid` grid warping (Mark et
+  al. 1997), :mod:`~gpu.competitors.quadtree` quad-tree warping (Didyk et al. 2010): forward warps
+  of the root LDI sharing :mod:`~gpu.competitors.forward`;
+- :mod:`~gpu.competitors.direct` inverse search from the root per sample (no tree);
+- :mod:`~gpu.competitors.optimum` the "theoretical optimum" lookup pass;
+- :mod:`~gpu.competitors.accum` the accumulation buffer (Haeberli and Akeley 1990): the scene's
+  meshes rasterised with moderngl once per sample.
+
+Each has the executors' ``replay(ldi, flow, plan, progressive, stats)`` except ``accum``, which
+re-renders the shot (``render(shot, effects, plan, width, height, shading, stats)``).
+"""
