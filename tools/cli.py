@@ -66,13 +66,21 @@ def cmd_reference(args) -> int:
     from flowschema.plan import OutputSpec
     from gpu.outputs import write_outputs
     from planner.effects import resolve_effects
-    from tools.reference import render_reference
+    from tools.reference import check_reference_options, render_reference
     from tools.shot import Shot
 
     out = _output_path(args.output, (".exr",))
     if args.spp < 1:
         raise MinwarpError(f"--spp {args.spp}: must be >= 1")
     width, height = args.res
+    view = (0.0, 0.0) if args.view is None else (_reference_numbers("--view", args.view, (1, 2)) + (0.0,))[:2]
+    window = (-1.0, 1.0) if args.time_window is None else _reference_numbers("--time-window", args.time_window, (2,))
+    time_filter = args.shutter or "box"
+    if args.frame_tent is not None:
+        if args.shutter == "box":
+            raise MinwarpError(f"--frame-tent {args.frame_tent}: needs --shutter tent (or no --shutter)")
+        time_filter = ("tent",) + _reference_numbers("--frame-tent", args.frame_tent, (2,))
+    check_reference_options(view, args.baseline, window, time_filter)  # before loading the shot
     t0 = time.perf_counter()
     shot = Shot.open(args.scene, args.camera, args.frame, args.fstop, args.focus_distance)
     _print_warnings(shot.scene.warnings)
@@ -81,7 +89,8 @@ def cmd_reference(args) -> int:
         print(f"minwarp: {effect} off: {reason}", file=sys.stderr)
     t1 = time.perf_counter()
     result = render_reference(
-        shot, shot.camera, shot.frame, width, height, args.spp, effects, args.shading, args.seed
+        shot, shot.camera, shot.frame, width, height, args.spp, effects, args.shading, args.seed,
+        view=view, baseline=args.baseline, time_window=window, time_filter=time_filter,
     )
     meta = {
         "minwarp:effects": ",".join(effects.names) or "none",
@@ -91,6 +100,14 @@ def cmd_reference(args) -> int:
         "minwarp:frame": shot.frame,
         "minwarp:camera": shot.camera_at(shot.frame).prim_path,
     }
+    if args.view is not None:
+        meta["minwarp:view"] = list(view)
+    if args.baseline is not None:
+        meta["minwarp:baseline"] = args.baseline
+    if args.time_window is not None:
+        meta["minwarp:time_window"] = list(window)
+    if time_filter != "box":
+        meta["minwarp:shutter"] = list(time_filter) if isinstance(time_filter, tuple) else time_filter
     write_outputs(out, {"beauty": result.rgba}, (OutputSpec("beauty", "single"),), meta, premultiplied=True)
     print(
         f"wrote {out} and {preview_path(out).name}: {width}x{height}, {args.spp} spp, effects "
@@ -98,6 +115,20 @@ def cmd_reference(args) -> int:
         f"({result.rays / max(result.seconds, 1e-9) / 1e6:.2f} M samples/s, {result.time_steps} time steps)"
     )
     return 0
+
+
+def _reference_numbers(flag: str, text: str, counts: tuple[int, ...]) -> tuple[float, ...]:
+    """``minwarp reference``'s comma lists of numbers (``--view U[,V]``, ``--time-window T0,T1``, ...)."""
+    import math
+
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) not in counts or not all(math.isfinite(v) for v in values):
+        want = {"--view": "U or U,V", "--time-window": "T0,T1", "--frame-tent": "C,H"}[flag]
+        raise MinwarpError(f"{flag} {text}: expected {want} (finite numbers)")
+    return values
 
 
 def cmd_flow(args) -> int:
@@ -230,6 +261,14 @@ def cmd_info(args) -> int:
     return 0
 
 
+def cmd_bench(args) -> int:
+    """Run time against error of minimal warping beside every competitor (tools/bench)."""
+    from tools.bench import report
+
+    report.run(args.quick, args.out, args.json)
+    return 0
+
+
 def describe_file(path: Path) -> dict:
     """JSON-ready description of a plan/flow layer (.usd*) or an LDI (.exr)."""
     if not path.exists():
@@ -279,6 +318,19 @@ def _parser() -> argparse.ArgumentParser:
     _shot_args(ref)
     ref.add_argument("--spp", type=int, default=64, help="samples per pixel (default 64)")
     _effect_args(ref)
+    ref.add_argument("--view", default=None, metavar="U[,V]",
+                     help="stereo / light-field view in [-1, 1] (left -1, right 1; default 0: the centre); "
+                          "write --view=-1,0 when the value starts with '-'")
+    ref.add_argument("--baseline", type=float, default=None,
+                     help="view baseline in scene units (default focusDistance / 30, as bake)")
+    ref.add_argument("--time-window", default=None, metavar="T0,T1",
+                     help="part of the shutter to integrate, fractions in [-1, 1] (default -1,1; "
+                          "write --time-window=-1,0)")
+    ref.add_argument("--shutter", choices=("box", "tent"), default=None,
+                     help="shutter filter over the time window (default box)")
+    ref.add_argument("--frame-tent", default=None, metavar="C,H",
+                     help="tent shutter centred at C with half-width H (shutter coordinates), clipped to "
+                          "the window: frame j of upsample:K is C = -1 + 2 (j + 1) / (K + 1), H = 2 / (K + 1)")
     ref.set_defaults(func=cmd_reference)
 
     flow = sub.add_parser("flow", help="root LDI + distribution-flow model as a plan layer (.usdc)")
@@ -328,6 +380,13 @@ def _parser() -> argparse.ArgumentParser:
     info.add_argument("file", type=Path, metavar="FILE", help="plan / flow layer (.usd*) or LDI (.exr)")
     info.add_argument("--json", action="store_true", help="print JSON (stable keys for scripts)")
     info.set_defaults(func=cmd_info)
+
+    bench = sub.add_parser("bench", help="time against error: minimal warping beside every competitor")
+    bench.add_argument("--quick", action="store_true", help="the example shots at 64x64 (a few minutes)")
+    bench.add_argument("--json", type=Path, default=None, metavar="PATH", help="JSON path (default OUT/bench.json)")
+    bench.add_argument("--out", type=Path, default=Path("out/bench"), metavar="DIR",
+                       help="directory for bench.md, pareto.png and the scenes (default out/bench)")
+    bench.set_defaults(func=cmd_bench)
     return p
 
 

@@ -19,16 +19,11 @@ from tools import cli
 
 
 def image_error(test_path: Path, ref_path: Path) -> tuple[float, float]:
-    """(SSIM, PSNR dB) of an RGBA EXR against a reference EXR, on sRGB-encoded RGB."""
-    from skimage.metrics import peak_signal_noise_ratio, structural_similarity
+    """(SSIM, PSNR dB) of an RGBA EXR against a reference EXR (:func:`tools.quality.ssim_psnr`)."""
+    from flowschema.images import read_rgba
+    from tools.quality import ssim_psnr
 
-    from flowschema.images import read_rgba, srgb_encode
-
-    a = srgb_encode(read_rgba(test_path)[..., :3])
-    b = srgb_encode(read_rgba(ref_path)[..., :3])
-    ssim = structural_similarity(a, b, gaussian_weights=True, sigma=1.5, use_sample_covariance=False,
-                                 data_range=1.0, channel_axis=-1)
-    return float(ssim), float(peak_signal_noise_ratio(b, a, data_range=1.0))
+    return ssim_psnr(read_rgba(test_path), read_rgba(ref_path))
 
 
 def main(argv=None) -> int:

@@ -1,0 +1,133 @@
+"""Numerical stress of the benchmark report (issue 6 item 3; paper §5.3.2 on error accumulation).
+
+- ``depth``: per replayed sample, the fraction of NNF entries that differ from the brute-force
+  optimum of the same candidate order (:func:`gpu.executor.forward_splat_reference` on the
+  sample's own float32 flow), by tree depth: error that grew along long chains would show as a
+  rising mismatch with depth; the wiping the paper describes (a layer's background lost under a
+  passing foreground, recovered by the refinement) shows as a constant floor;
+- ``precision``: the RBF model's flow against the exact flow at random samples, evaluated in
+  float64 and in float32 (the GPU's request), pixels, with the system's condition number;
+- ``extreme_blur``: the planner's answer to a blur that would need too many samples (p far
+  below a pixel): the one-line error a user sees;
+- ``memory``: bytes per stage (LDI, flow model, plan, executor state) at the bench resolution
+  and scaled per pixel to 1024^2 and 4096^2 (the arrays scale with pixels; the plan does not);
+- ``bad_input``: NaN points, an infinite f-stop and a zero-size image through the ``minwarp``
+  command: exit code and the one line printed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+
+import numpy as np
+
+
+def depth_error(run, max_samples: int = 96) -> list[dict]:
+    """[{depth, samples, mismatch_mean, mismatch_max}] over the first ``max_samples`` steps."""
+    from gpu import executor as ex
+    from gpu.cpu import CpuExecutor
+
+    c = run.context
+    plan = c["plan"]
+    depth = np.zeros(plan.n_samples, np.int64)
+    for i in range(1, plan.n_samples):
+        depth[i] = depth[plan.parent[i]] + 1
+    per: dict[int, list[float]] = {}
+
+    def check(st):
+        if st.index == 0:
+            return
+        ref, _ = ex.forward_splat_reference(st.flow, st.magnification, st.scene.valid)
+        either = (ref >= 0) | (st.nnf >= 0)
+        per.setdefault(int(depth[st.index]), []).append(float(np.mean(ref[either] != st.nnf[either])) if either.any() else 0.0)
+
+    n = min(plan.n_samples, max_samples)
+    CpuExecutor(on_sample=check, skip_tiles=False).replay(c["ldi"], c["model"], plan, progressive=n / plan.n_samples)
+    return [{"depth": d, "samples": len(v), "mismatch_mean": float(np.mean(v)), "mismatch_max": float(np.max(v))}
+            for d, v in sorted(per.items())]
+
+
+def precision(run, n: int = 16, seed: int = 3) -> dict:
+    from planner.flow.compose import FlowContext
+    from planner.flowmodel import model_error
+    from tools.bake import default_baseline
+
+    c = run.context
+    model = c["model"]
+    if model.domain.n_d == 0:
+        return {"note": "no sample dimension: the flow is the root"}
+    rng = np.random.default_rng(seed)
+    samples = rng.uniform(-1.0, 1.0, (n, model.domain.n_d))
+    b = default_baseline(c["ldi"].camera)
+    err = model_error(model, c["ldi"], FlowContext(c["shot"], c["effects"].shutter, baseline=(b, b)), samples)
+    return {"samples": n, "max_px_f64": err.max_px_f64, "mean_px_f64": err.mean_px_f64, "max_px_f32": err.max_px_f32,
+            "mean_px_f32": err.mean_px_f32, "max_depth_rel_f64": err.max_depth_rel_f64,
+            "max_motion_px": err.max_motion_px, "condition_number": err.condition_number}
+
+
+#: a per-edge bound far below a pixel: the sample count of any visible blur explodes
+P_EXTREME = 1e-3
+
+
+def extreme_blur(run) -> dict:
+    from planner.plan import make_plan
+    from usd_plugin.errors import MinwarpError
+
+    try:
+        plan = make_plan(run.context["model"], p=P_EXTREME, seed=0)
+        return {"p": P_EXTREME, "n_samples": plan.n_samples, "error": None}
+    except MinwarpError as err:
+        return {"p": P_EXTREME, "error": str(err)}
+
+
+def memory(run) -> dict:
+    c = run.context
+    ldi, model, plan = c["ldi"], c["model"], c["plan"]
+    n_px = ldi.width * ldi.height
+    ldi_b = sum(getattr(ldi, k).nbytes for k in ("color", "depth", "position", "normal", "albedo", "object_id",
+                                                 "prim_id", "bary", "irradiance", "visibility"))
+    flow_b = model.root.nbytes + model.weights.nbytes + model.valid.nbytes
+    n_f = model.n_layers
+    nnf_set = n_f * n_px * 8  # int32 NNF + float32 depth per flow layer
+    state_b = nnf_set * (plan.max_stack_depth + 2) + n_f * n_px * 16 * 3  # stack + flow, Jacobian, candidates
+    plan_b = sum(a.nbytes for a in (plan.samples, plan.parent, plan.stack_pops, plan.stack_pushes,
+                                    plan.tile_clusters, plan.cluster_updates, *plan.aggregation))
+    out = {"resolution": f"{ldi.width}x{ldi.height}", "ldi_bytes": ldi_b, "flow_bytes": flow_b,
+           "executor_bytes": state_b, "plan_bytes": plan_b}
+    for side in (1024, 4096):
+        s = side * side / n_px
+        out[f"{side}"] = {"ldi_bytes": int(ldi_b * s), "flow_bytes": int(flow_b * s), "executor_bytes": int(state_b * s)}
+    return out
+
+
+def bad_input(workdir, scene) -> list[dict]:
+    """``scene``: a valid USD shot for the flag cases."""
+    from pxr import Usd, UsdGeom
+
+    from tools import cli
+
+    workdir.mkdir(parents=True, exist_ok=True)
+    stage_path = workdir / "nan_points.usda"
+    stage = Usd.Stage.CreateNew(str(stage_path))
+    mesh = UsdGeom.Mesh.Define(stage, "/World/Tri")
+    mesh.CreatePointsAttr([(0, 0, 0), (1, 0, 0), (float("nan"), 1, 0)])
+    mesh.CreateFaceVertexCountsAttr([3])
+    mesh.CreateFaceVertexIndicesAttr([0, 1, 2])
+    stage.GetRootLayer().Save()
+    scene = str(scene)
+    cases = [("NaN point", ["ldi", str(stage_path), "--res", "16x16", "-o", str(workdir / "a.exr")]),
+             ("infinite f-stop", ["reference", scene, "--res", "16x16", "--fstop", "inf", "-o", str(workdir / "b.exr")]),
+             ("zero-size image", ["ldi", scene, "--res", "0x16", "-o", str(workdir / "c.exr")])]
+    out = []
+    for name, argv in cases:
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+            try:
+                code = cli.main(argv)
+            except SystemExit as e:  # argparse rejects some values itself
+                code = e.code
+        lines = [ln for ln in err.getvalue().splitlines() if ln.strip()]
+        out.append({"case": name, "exit_code": code, "message": lines[-1] if lines else "",
+                    "output_written": any((workdir / f).exists() for f in ("a.exr", "b.exr", "c.exr"))})
+    return out

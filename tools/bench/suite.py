@@ -1,0 +1,293 @@
+"""The benchmark suite (paper §6, Tables 1-3): every method on the same root LDI, samples and device.
+
+Per scene: the root LDI and flow model are built once (:func:`tools.bake.build_flow`) and
+planned (:func:`planner.plan.make_plan`); the ground truth is ``minwarp reference`` at
+``ref_spp`` (seed 1). Then, each timed as the median of ``repeats`` runs after the numba / GL
+warm-up, each image compared with the ground truth (:func:`tools.quality.ssim_psnr`):
+
+- ``minwarp``: the CPU executor (:mod:`gpu.cpu`, the backend ``auto`` picks without a hardware
+  GPU); time = shading + flow + planning + replay;
+- ``point``, ``grid``, ``quadtree`` (:mod:`gpu.competitors`): the same LDI, flow model and
+  samples, warped forward from the root; time = shading + flow + replay;
+- ``direct``: inverse search from the root per sample (star tree, radius = the farthest motion);
+  replayed on the first ``direct_samples`` samples only (its cost grows with the radius
+  squared) and its replay time extrapolated to n_s: the row says so (``extrapolated_from``);
+- ``optimum``: the forward flow used as the lookup (the cost floor of any warp);
+- ``accum``: the accumulation buffer, the scene rasterised with moderngl per sample (GL on this
+  device: llvmpipe without a GPU); plans over ``accum_samples`` samples are extrapolated from a
+  prefix like ``direct``;
+- ``raytrace``: distribution ray tracing (``minwarp reference``, seed 7) at *equal quality*
+  (the fewest spp of 1, 2, 4, ... whose SSIM reaches minwarp's) and at *equal time* (the most
+  spp that fit minwarp's time), paper Table 3.
+
+``factor`` = the method's time over minwarp's on the same scene. Times are seconds of wall
+clock on this machine, ms per sample for the per-sample table.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import platform
+import statistics
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from tools.quality import ssim_psnr
+
+METHODS = ("minwarp", "point", "grid", "quadtree", "direct", "optimum", "accum", "raytrace")
+#: raytrace spp ladder for the equal-quality / equal-time search
+SPP_LADDER = (1, 2, 4, 8, 16, 32, 64, 128)
+
+
+@dataclass
+class BenchScene:
+    """A scene of the suite: an example shot (``example``) or a USD file (``path``)."""
+
+    name: str
+    res: tuple[int, int]
+    example: str | None = None
+    path: str | None = None
+    fstop: float | None = None
+    focus_distance: float | None = None
+
+
+@dataclass
+class BenchConfig:
+    scenes: list[BenchScene]
+    ref_spp: int = 64
+    repeats: int = 3
+    direct_samples: int = 12
+    accum_samples: int = 600
+    p: float = 1.0
+    pilots: int = 12
+    tile: int = 16
+    sweep_scene: str | None = None
+    out: Path = Path("out/bench")
+    quick: bool = True
+
+
+def quick_config(out: Path) -> BenchConfig:
+    """The example shots at 64 x 64, reference 64 spp: a few minutes on 2 cores."""
+    import examples
+
+    return BenchConfig([BenchScene(n, (64, 64), example=n) for n in sorted(examples.SHOTS)], ref_spp=64,
+                       repeats=3, sweep_scene="garden", out=out, quick=True)
+
+
+def full_config(out: Path, assets: Path | None = None) -> BenchConfig:
+    """The example shots at 128 x 128 plus animated scenes of ``../shared/assets``, 256 spp."""
+    import examples
+
+    scenes = [BenchScene(n, (128, 128), example=n) for n in sorted(examples.SHOTS)]
+    root = assets or Path(__file__).resolve().parents[2].parent / "shared" / "assets"
+    for name, rel in (("BoxAnimated", "usd/usd-wg-assets/test_assets/USDZ/BoxAnimated/BoxAnimated.usdz"),
+                      ("cameraMoving", "usd/OpenUSD/pxr/usdImaging/usdImagingGL/testenv/"
+                                       "testUsdImagingGLAnimatedCamera/cameraMoving.usda")):
+        if (root / rel).exists():
+            scenes.append(BenchScene(name, (128, 128), path=str(root / rel)))
+    return BenchConfig(scenes, ref_spp=256, repeats=3, direct_samples=16, accum_samples=2000,
+                       sweep_scene="garden", out=out, quick=False)
+
+
+def device_info() -> dict:
+    """What ran the numbers: CPU, numba threads, and the GL renderer (llvmpipe or a GPU)."""
+    import numba
+
+    info = {"cpu": platform.processor() or platform.machine(), "cpu_count": os.cpu_count(),
+            "numba_threads": numba.get_num_threads(), "python": platform.python_version()}
+    try:
+        from gpu.context import create_context, is_software
+
+        ctx = create_context()
+        info["gl_renderer"] = ctx.info.get("GL_RENDERER", "?")
+        info["gl_software"] = bool(is_software(ctx))
+        ctx.release()
+    except Exception as err:  # no EGL: the GL rows are left out, and the report says why
+        info["gl_renderer"] = f"none ({err})"
+        info["gl_software"] = None
+    return info
+
+
+def timed(fn, repeats: int):
+    """(median seconds, last result, stats of the last run) of ``fn(stats)`` run ``repeats`` times."""
+    times, result, stats = [], None, {}
+    for _ in range(max(1, repeats)):
+        stats = {}
+        t = time.perf_counter()
+        result = fn(stats)
+        times.append(time.perf_counter() - t)
+    return statistics.median(times), result, stats
+
+
+def prefix_plan(plan, n: int):
+    """The first n samples of ``plan`` in traversal order (a valid partial traversal: pre-order),
+    with their aggregation rows; tiling and stack arrays sliced alike."""
+    indptr, idx, val = plan.aggregation
+    end = int(indptr[n])
+    return dataclasses.replace(
+        plan, samples=plan.samples[:n], parent=plan.parent[:n], stack_pops=plan.stack_pops[:n],
+        stack_pushes=plan.stack_pushes[:n], cluster_updates=plan.cluster_updates[:n],
+        aggregation=(indptr[: n + 1], idx[:end], val[:end]),
+    )
+
+
+@dataclass
+class SceneRun:
+    """Everything measured on one scene."""
+
+    name: str
+    effects: str
+    res: tuple[int, int]
+    n_samples: int
+    stages: dict = field(default_factory=dict)  # seconds: load, shading, flow, planning, tiling, ...
+    rows: list = field(default_factory=list)  # Table 1 rows
+    per_sample: dict = field(default_factory=dict)  # method -> ms per sample by pass
+    notes: list = field(default_factory=list)
+    images: dict = field(default_factory=dict)  # method -> (H, W, 4), kept for the sweeps
+    context: dict = field(default_factory=dict)  # shot, effects, ldi, model, plan, reference
+
+
+def _scene_path(scene: BenchScene, out: Path) -> Path:
+    if scene.example is not None:
+        import examples
+
+        return examples.SHOTS[scene.example].author(out / "scenes" / f"{scene.name}.usda")
+    return Path(scene.path)
+
+
+def run_scene(scene: BenchScene, cfg: BenchConfig, log=print, gl_ctx=None) -> SceneRun:
+    from gpu.competitors.direct import DirectSearch
+    from gpu.competitors.grid import GridWarp
+    from gpu.competitors.optimum import OptimumPass
+    from gpu.competitors.quadtree import QuadtreeWarp
+    from gpu.competitors.splat import PointSplat
+    from gpu.cpu import CpuExecutor
+    from planner.plan import make_plan
+    from tools.bake import BakeSettings, build_flow
+    from tools.reference import render_reference
+
+    path = _scene_path(scene, cfg.out)
+    settings = BakeSettings(res=scene.res, pilots=cfg.pilots, fstop=scene.fstop, focus_distance=scene.focus_distance,
+                            p=cfg.p, tile=cfg.tile)
+    shot, effects, domain, ldi, model, seconds = build_flow(path, settings, log=lambda m: None)
+    t = time.perf_counter()
+    plan = make_plan(model, p=cfg.p, tile=cfg.tile, seed=0, raise_p=True, warn=lambda m: None)
+    seconds["planning"] = time.perf_counter() - t
+    seconds["tiling"] = float(plan.planning_seconds.get("tiling", 0.0))
+    w, h = scene.res
+    run = SceneRun(scene.name, ",".join(effects.names) or "none", scene.res, plan.n_samples, stages=dict(seconds))
+    log(f"bench: {scene.name} {w}x{h}: effects {run.effects}, n_s {plan.n_samples}, "
+        f"shading {seconds['shading']:.2f} s, flow {seconds['flow']:.2f} s, planning {seconds['planning']:.2f} s")
+    ref = render_reference(shot, shot.camera, shot.frame, w, h, cfg.ref_spp, effects, "lit", seed=1).rgba
+    run.context = dict(shot=shot, effects=effects, ldi=ldi, model=model, plan=plan, reference=ref, path=path)
+    shared = seconds["shading"] + seconds["flow"]
+
+    def row(method, time_s, img, **extra):
+        ssim, psnr = ssim_psnr(img, ref)
+        r = {"scene": scene.name, "effect": run.effects, "method": method, "time_s": time_s, "factor": None,
+             "ssim": ssim, "psnr": psnr, "n_samples": plan.n_samples, **extra}
+        run.rows.append(r)
+        run.images[method] = img
+        log(f"bench: {scene.name}: {method:9s} {time_s:8.2f} s  SSIM {ssim:.3f}  PSNR {psnr:5.1f}"
+            + (f"  ({', '.join(f'{k} {v}' for k, v in extra.items())})" if extra else ""))
+        return r
+
+    warps = [("minwarp", CpuExecutor(premultiplied=True)), ("point", PointSplat(premultiplied=True)),
+             ("grid", GridWarp(premultiplied=True)), ("quadtree", QuadtreeWarp(premultiplied=True)),
+             ("optimum", OptimumPass(premultiplied=True))]
+    for method, executor in warps:
+        executor.replay(ldi, model, plan, progressive=1.0 / plan.n_samples)  # first-call dispatch, untimed
+        sec, out, st = timed(lambda s, e=executor: e.replay(ldi, model, plan, stats=s), cfg.repeats)
+        own = seconds["planning"] if method == "minwarp" else 0.0
+        row(method, shared + own + sec, out["beauty"], replay_s=sec)
+        run.per_sample[method] = {k[: -len("_ms_per_sample")]: v for k, v in st.items() if k.endswith("_ms_per_sample")}
+        run.per_sample[method]["total"] = 1e3 * sec / plan.n_samples
+        if method == "minwarp":
+            run.per_sample[method]["tiles_skipped"] = 1.0 - st.get("tile_searched_fraction", 1.0)
+            run.per_sample[method]["tree_depth"] = plan.tree_depth
+
+    n_direct = min(plan.n_samples, cfg.direct_samples)
+    sec, out, st = timed(lambda s: DirectSearch(premultiplied=True).replay(
+        ldi, model, plan, progressive=n_direct / plan.n_samples, stats=s), 1)
+    row("direct", shared + sec * plan.n_samples / st["steps"], out["beauty"], extrapolated_from=st["steps"],
+        search_radius_px=round(st["search_radius_px"], 2))
+    run.per_sample["direct"] = {"total": 1e3 * sec / st["steps"],
+                                "search": st.get("search_ms_per_sample", float("nan"))}
+
+    if gl_ctx is not None:
+        from gpu.competitors.accum import AccumRenderer
+
+        acc = AccumRenderer(ctx=gl_ctx, premultiplied=True)
+        acc.render(shot, effects, prefix_plan(plan, min(2, plan.n_samples)), 16, 16, "lit")  # compile, untimed
+        n_acc = min(plan.n_samples, cfg.accum_samples)
+        sub = plan if n_acc == plan.n_samples else prefix_plan(plan, n_acc)
+        reps = cfg.repeats if n_acc * 0.03 < 5.0 else 1
+        sec, out, st = timed(lambda s: acc.render(shot, effects, sub, w, h, "lit", stats=s), reps)
+        extra = {} if n_acc == plan.n_samples else {"extrapolated_from": n_acc}
+        row("accum", sec * plan.n_samples / n_acc, out["beauty"], **extra)
+        run.per_sample["accum"] = {"total": 1e3 * sec / n_acc}
+    else:
+        run.notes.append("accum left out: no GL context")
+
+    minwarp = run.rows[0]
+    _raytrace_rows(run, shot, effects, w, h, minwarp, row, render_reference)
+    for r in run.rows:
+        r["factor"] = r["time_s"] / minwarp["time_s"]
+    return run
+
+
+def _raytrace_rows(run, shot, effects, w, h, minwarp, row, render_reference):
+    """Table 3: ray tracing at equal quality and at equal time to minwarp."""
+    tried = []
+    for spp in SPP_LADDER:
+        res = render_reference(shot, shot.camera, shot.frame, w, h, spp, effects, "lit", seed=7)
+        ssim, _ = ssim_psnr(res.rgba, run.context["reference"])
+        tried.append((spp, res.seconds, ssim, res.rgba))
+        if ssim >= minwarp["ssim"] or res.seconds > 20.0 * minwarp["time_s"]:
+            break
+    eq_q = next((t for t in tried if t[2] >= minwarp["ssim"]), None)
+    if eq_q is None:
+        run.notes.append(f"raytrace: {tried[-1][0]} spp reach SSIM {tried[-1][2]:.3f} < minwarp's "
+                         f"{minwarp['ssim']:.3f}; the ladder stopped at 20x minwarp's time")
+        eq_q = tried[-1]
+    row("raytrace", eq_q[1], eq_q[3], variant="equal_quality", spp=eq_q[0])
+    fits = [t for t in tried if t[1] <= minwarp["time_s"]] or tried[:1]
+    eq_t = fits[-1]
+    row("raytrace", eq_t[1], eq_t[3], variant="equal_time", spp=eq_t[0])
+
+
+def warmup(log=print):
+    """Compile every numba kernel before anything is timed."""
+    from gpu.competitors.forward import warmup as warm_forward
+    from gpu.cpu import warmup as warm_cpu
+
+    t = time.perf_counter()
+    warm_cpu()
+    warm_forward()
+    log(f"bench: numba warm-up {time.perf_counter() - t:.1f} s (not in any timing)")
+
+
+def gl_context_or_none(log=print):
+    try:
+        from gpu.context import create_context
+
+        return create_context()
+    except Exception as err:
+        log(f"bench: no GL context ({err}); accum rows are left out")
+        return None
+
+
+def summary(runs: list[SceneRun]) -> dict:
+    """Geometric-mean factors of each method over the scenes (only rows measured on all)."""
+    out = {}
+    for m in METHODS:
+        f = [r["factor"] for run in runs for r in run.rows
+             if r["method"] == m and r.get("variant", "equal_quality") == "equal_quality"]
+        if f:
+            out[m] = float(math.exp(np.mean(np.log(f))))
+    return out
