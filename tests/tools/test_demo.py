@@ -1,0 +1,26 @@
+"""``make demo`` (tools/demo.py): every pass renders, references and scores each shot."""
+
+from __future__ import annotations
+
+import json
+
+from tools import demo
+
+
+def test_demo_passes_write_the_table_and_images(tmp_path, capsys):
+    assert demo.main(["--shots", "vehicle", "--passes", "albedo:24x24,lit:16x16", "--spp", "4",
+                      "--backend", "cpu", "--out", str(tmp_path)]) == 0
+    rows = json.loads((tmp_path / "demo.json").read_text())
+    assert [(r["shading"], r["res"]) for r in rows] == [("albedo", "24x24"), ("lit", "16x16")]
+    for r in rows:
+        assert 0.0 < r["ssim"] <= 1.0 and r["render_s"] > 0
+        assert (tmp_path / f"{r['shading']}_{r['res']}" / "vehicle" / "render.exr").exists()
+    out = capsys.readouterr().out
+    assert "minwarp demo, 24x24, shading albedo" in out and "| vehicle | shadows |" in out
+
+
+def test_demo_rejects_bad_passes_and_shots(tmp_path, capsys):
+    assert demo.main(["--passes", "shiny:8x8", "--out", str(tmp_path)]) == 2
+    assert demo.main(["--shots", "nope", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "--passes 'shiny:8x8'" in err and "unknown shot 'nope'" in err
