@@ -90,8 +90,8 @@ def markdown(result: dict) -> str:
                              f"{pt['psnr']:.1f} |")
     s = result.get("stress", {})
     if s:
-        lines += ["", "## Numerical stress", "", "Error against traversal depth (NNF entries that differ from the "
-                  "brute-force optimum of the same candidate order):", "", "| depth | samples | mean | max |",
+        lines += ["", "## Numerical stress", "", f"Error against traversal depth on {s['depth_scene']} (NNF entries "
+                  "that differ from the brute-force optimum of the same candidate order):", "", "| depth | samples | mean | max |",
                   "|---|---|---|---|"]
         for r in s["depth"]:
             lines.append(f"| {r['depth']} | {r['samples']} | {r['mismatch_mean']:.2e} | {r['mismatch_max']:.2e} |")
@@ -163,7 +163,8 @@ def run(quick: bool, out: Path, json_path: Path | None = None, log=print) -> dic
             gl_ctx.release()
     sweep_run = next((r for r in runs if r.name == cfg.sweep_scene), runs[0])
     sweep = {"scene": sweep_run.name, "points": sweeps.run_sweeps(sweep_run, cfg, log)}
-    stress_out = {"depth": stress.depth_error(sweep_run), "precision": stress.precision(sweep_run),
+    deepest = max(runs, key=lambda r: r.context["plan"].tree_depth)
+    stress_out = {"depth_scene": deepest.name, "depth": stress.depth_error(deepest), "precision": stress.precision(sweep_run),
                   "extreme_blur": stress.extreme_blur(sweep_run), "memory": stress.memory(sweep_run),
                   "bad_input": stress.bad_input(out / "bad_input", sweep_run.context["path"])}
     table2 = []

@@ -23,7 +23,7 @@ import io
 import numpy as np
 
 
-def depth_error(run, max_samples: int = 96) -> list[dict]:
+def depth_error(run, max_samples: int = 240) -> list[dict]:
     """[{depth, samples, mismatch_mean, mismatch_max}] over the first ``max_samples`` steps."""
     from gpu import executor as ex
     from gpu.cpu import CpuExecutor

@@ -76,7 +76,7 @@ def quick_config(out: Path) -> BenchConfig:
     import examples
 
     return BenchConfig([BenchScene(n, (64, 64), example=n) for n in sorted(examples.SHOTS)], ref_spp=64,
-                       repeats=3, sweep_scene="garden", out=out, quick=True)
+                       repeats=3, sweep_scene="bouncing_cubes", out=out, quick=True)
 
 
 def full_config(out: Path, assets: Path | None = None) -> BenchConfig:
@@ -91,7 +91,7 @@ def full_config(out: Path, assets: Path | None = None) -> BenchConfig:
         if (root / rel).exists():
             scenes.append(BenchScene(name, (128, 128), path=str(root / rel)))
     return BenchConfig(scenes, ref_spp=256, repeats=3, direct_samples=16, accum_samples=2000,
-                       sweep_scene="garden", out=out, quick=False)
+                       sweep_scene="bouncing_cubes", out=out, quick=False)
 
 
 def device_info() -> dict:
