@@ -32,14 +32,18 @@ def test_every_method_has_a_row_with_its_error_and_factor(tiny_run):
     assert [r.get("variant") for r in run.rows if r["method"] == "raytrace"] == ["equal_quality", "equal_time"]
     ours = run.rows[0]
     assert ours["method"] == "minwarp" and ours["factor"] == 1.0
+    for r in run.rows[1:]:  # comparable quality, or said otherwise
+        if r.get("variant") != "equal_time" and r["method"] != "direct":
+            assert (r["ssim"] >= ours["ssim"] - suite.SSIM_MATCH) == r["quality_reached"], r
+            assert 1 <= r.get("samples_used", r.get("spp")) <= max(ours["n_samples"], suite.SPP_LADDER[-1])
     for r in run.rows:
         assert r["time_s"] > 0 and np.isfinite(r["ssim"]) and -1 <= r["ssim"] <= 1
         assert r["factor"] == pytest.approx(r["time_s"] / ours["time_s"])
     direct = next(r for r in run.rows if r["method"] == "direct")
     assert direct["extrapolated_from"] == 2 and direct["search_radius_px"] >= 1.0
-    # equal quality: the fewest ladder spp whose SSIM reaches minwarp's (or the note says why not)
+    # equal quality: the fewest ladder spp whose SSIM comes within SSIM_MATCH of minwarp's (or a note)
     eq = next(r for r in run.rows if r.get("variant") == "equal_quality")
-    assert eq["ssim"] >= ours["ssim"] or any("raytrace" in n for n in run.notes)
+    assert eq["ssim"] >= ours["ssim"] - suite.SSIM_MATCH or any("raytrace" in n for n in run.notes)
     assert run.per_sample["minwarp"]["total"] > 0 and 0.0 <= run.per_sample["minwarp"]["tiles_skipped"] <= 1.0
 
 

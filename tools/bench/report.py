@@ -58,7 +58,10 @@ def markdown(result: dict) -> str:
              "## Table 1: time (s), factor against minwarp, SSIM / PSNR against the ray-traced reference", "",
              "| scene | effect | method | time s | factor | SSIM | PSNR dB | note |", "|---|---|---|---|---|---|---|---|"]
     for r in result["table1"]:
-        note = ", ".join(f"{k} {r[k]}" for k in ("variant", "spp", "extrapolated_from", "search_radius_px") if k in r)
+        note = ", ".join(f"{k} {r[k]}" for k in ("variant", "spp", "samples_used", "extrapolated_from", "search_radius_px")
+                         if k in r)
+        if r.get("quality_reached") is False:
+            note += ", **misses minwarp's SSIM**"
         lines.append(f"| {r['scene']} | {r['effect']} | {r['method']} | {r['time_s']:.2f} | {r['factor']:.2f} | "
                      f"{r['ssim']:.3f} | {r['psnr']:.1f} | {note} |")
     lines += ["", "Geometric mean factors: " + ", ".join(f"{m} {v:.2f}" for m, v in result["summary"].items()), "",

@@ -20,8 +20,13 @@ warm-up, each image compared with the ground truth (:func:`tools.quality.ssim_ps
   (the fewest spp of 1, 2, 4, ... whose SSIM reaches minwarp's) and at *equal time* (the most
   spp that fit minwarp's time), paper Table 3.
 
-``factor`` = the method's time over minwarp's on the same scene. Times are seconds of wall
-clock on this machine, ms per sample for the per-sample table.
+*Comparable quality* (Table 1): each method's row is its cheapest run whose SSIM is within
+:data:`SSIM_MATCH` of minwarp's: the warps and ``accum`` replay prefixes of the plan (1, 1/2,
+1/4, ... of its samples, in the farthest-first order that gives a valid image), ray tracing
+climbs its spp ladder. A method that misses minwarp's quality even with every sample keeps its
+whole-plan row with ``quality_reached`` false. ``factor`` = the method's time over minwarp's on
+the same scene. Times are seconds of wall clock on this machine, ms per sample for the
+per-sample table.
 """
 
 from __future__ import annotations
@@ -41,7 +46,9 @@ from tools.quality import ssim_psnr
 
 METHODS = ("minwarp", "point", "grid", "quadtree", "direct", "optimum", "accum", "raytrace")
 #: raytrace spp ladder for the equal-quality / equal-time search
-SPP_LADDER = (1, 2, 4, 8, 16, 32, 64, 128)
+SPP_LADDER = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128)
+#: "comparable SSIM": a method's equal-quality row is its cheapest run within this of minwarp's
+SSIM_MATCH = 0.01
 
 
 @dataclass
@@ -200,13 +207,23 @@ def run_scene(scene: BenchScene, cfg: BenchConfig, log=print, gl_ctx=None) -> Sc
     warps = [("minwarp", CpuExecutor(premultiplied=True)), ("point", PointSplat(premultiplied=True)),
              ("grid", GridWarp(premultiplied=True)), ("quadtree", QuadtreeWarp(premultiplied=True)),
              ("optimum", OptimumPass(premultiplied=True))]
+    target = None
     for method, executor in warps:
         executor.replay(ldi, model, plan, progressive=1.0 / plan.n_samples)  # first-call dispatch, untimed
-        sec, out, st = timed(lambda s, e=executor: e.replay(ldi, model, plan, stats=s), cfg.repeats)
-        own = seconds["planning"] if method == "minwarp" else 0.0
-        row(method, shared + own + sec, out["beauty"], replay_s=sec)
+
+        def run_at(frac, e=executor):
+            sec, out, st = timed(lambda s: e.replay(ldi, model, plan, progressive=frac, stats=s), cfg.repeats)
+            return sec, out["beauty"], st
+
+        if method == "minwarp":
+            sec, img, st = run_at(1.0)
+            r = row(method, shared + seconds["planning"] + sec, img, replay_s=sec, samples_used=plan.n_samples)
+            target = r["ssim"] - SSIM_MATCH
+        else:
+            sec, img, st, frac, reached = _equal_quality(run_at, target, plan.n_samples, ref)
+            row(method, shared + sec, img, replay_s=sec, samples_used=st["steps"], quality_reached=reached)
         run.per_sample[method] = {k[: -len("_ms_per_sample")]: v for k, v in st.items() if k.endswith("_ms_per_sample")}
-        run.per_sample[method]["total"] = 1e3 * sec / plan.n_samples
+        run.per_sample[method]["total"] = 1e3 * sec / st["steps"]
         if method == "minwarp":
             run.per_sample[method]["tiles_skipped"] = 1.0 - st.get("tile_searched_fraction", 1.0)
             run.per_sample[method]["tree_depth"] = plan.tree_depth
@@ -224,13 +241,19 @@ def run_scene(scene: BenchScene, cfg: BenchConfig, log=print, gl_ctx=None) -> Sc
 
         acc = AccumRenderer(ctx=gl_ctx, premultiplied=True)
         acc.render(shot, effects, prefix_plan(plan, min(2, plan.n_samples)), 16, 16, "lit")  # compile, untimed
-        n_acc = min(plan.n_samples, cfg.accum_samples)
-        sub = plan if n_acc == plan.n_samples else prefix_plan(plan, n_acc)
-        reps = cfg.repeats if n_acc * 0.03 < 5.0 else 1
-        sec, out, st = timed(lambda s: acc.render(shot, effects, sub, w, h, "lit", stats=s), reps)
-        extra = {} if n_acc == plan.n_samples else {"extrapolated_from": n_acc}
-        row("accum", sec * plan.n_samples / n_acc, out["beauty"], **extra)
-        run.per_sample["accum"] = {"total": 1e3 * sec / n_acc}
+
+        def accum_at(frac):
+            n = max(1, int(math.ceil(frac * plan.n_samples - 1e-9)))
+            used = min(n, cfg.accum_samples)
+            reps = cfg.repeats if used * 0.03 < 5.0 else 1
+            sec, out, st = timed(lambda s: acc.render(shot, effects, prefix_plan(plan, used), w, h, "lit", stats=s), reps)
+            st["steps"], st["extrapolated_from"] = n, used
+            return sec * n / used, out["beauty"], st
+
+        sec, img, st, frac, reached = _equal_quality(accum_at, target, plan.n_samples, ref)
+        extra = {"extrapolated_from": st["extrapolated_from"]} if st["extrapolated_from"] < st["steps"] else {}
+        row("accum", sec, img, samples_used=st["steps"], quality_reached=reached, **extra)
+        run.per_sample["accum"] = {"total": 1e3 * sec / st["steps"]}
     else:
         run.notes.append("accum left out: no GL context")
 
@@ -241,21 +264,40 @@ def run_scene(scene: BenchScene, cfg: BenchConfig, log=print, gl_ctx=None) -> Sc
     return run
 
 
+def _equal_quality(run_at, target: float, n_samples: int, ref):
+    """The cheapest prefix of the plan (fractions 1, 1/2, 1/4, ... of its samples, farthest-first
+    order) whose SSIM stays >= ``target``: (seconds, image, stats, fraction, reached). When even
+    the whole plan misses the target, the whole plan's result with reached = False."""
+    sec, img, st = run_at(1.0)
+    best = (sec, img, st, 1.0)
+    if ssim_psnr(img, ref)[0] < target:
+        return (*best, False)
+    frac = 0.5
+    while frac * n_samples >= 1.0:
+        got = run_at(frac)
+        if ssim_psnr(got[1], ref)[0] < target:
+            break
+        best = (*got, frac)
+        frac /= 2.0
+    return (*best, True)
+
+
 def _raytrace_rows(run, shot, effects, w, h, minwarp, row, render_reference):
     """Table 3: ray tracing at equal quality and at equal time to minwarp."""
     tried = []
+    target = minwarp["ssim"] - SSIM_MATCH
     for spp in SPP_LADDER:
         res = render_reference(shot, shot.camera, shot.frame, w, h, spp, effects, "lit", seed=7)
         ssim, _ = ssim_psnr(res.rgba, run.context["reference"])
         tried.append((spp, res.seconds, ssim, res.rgba))
-        if ssim >= minwarp["ssim"] or res.seconds > 20.0 * minwarp["time_s"]:
+        if ssim >= target or res.seconds > 20.0 * minwarp["time_s"]:
             break
-    eq_q = next((t for t in tried if t[2] >= minwarp["ssim"]), None)
+    eq_q = next((t for t in tried if t[2] >= target), None)
     if eq_q is None:
         run.notes.append(f"raytrace: {tried[-1][0]} spp reach SSIM {tried[-1][2]:.3f} < minwarp's "
-                         f"{minwarp['ssim']:.3f}; the ladder stopped at 20x minwarp's time")
+                         f"{minwarp['ssim']:.3f} - {SSIM_MATCH}; the ladder stopped at 20x minwarp's time")
         eq_q = tried[-1]
-    row("raytrace", eq_q[1], eq_q[3], variant="equal_quality", spp=eq_q[0])
+    row("raytrace", eq_q[1], eq_q[3], variant="equal_quality", spp=eq_q[0], quality_reached=eq_q[2] >= target)
     fits = [t for t in tried if t[1] <= minwarp["time_s"]] or tried[:1]
     eq_t = fits[-1]
     row("raytrace", eq_t[1], eq_t[3], variant="equal_time", spp=eq_t[0])
