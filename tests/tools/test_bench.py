@@ -66,7 +66,7 @@ def test_targets_and_markdown_state_what_was_missed(tiny_run, tmp_path):
     t = report.targets([run])
     claims = {x["claim"]: x for x in t}
     point = claims["minwarp >= 2x faster than point"]
-    assert point["met"] == (point["measured"] >= 2.0)
+    assert point["met"] == (point["measured"] >= 2.0) and (point["met"] or "ms/sample" in point["reason"])
     assert claims["warp per sample within 4x of the optimum pass"]["measured"] == pytest.approx(
         run.per_sample["minwarp"]["total"] / run.per_sample["optimum"]["total"])
     result = {"device": suite.device_info(), "config": {"quick": True, "ref_spp": cfg.ref_spp, "repeats": 1},
@@ -81,6 +81,8 @@ def test_stress_sections(tiny_run, tmp_path):
     run, _ = tiny_run
     depth = stress.depth_error(run, max_samples=8)
     assert depth and all(0.0 <= d["mismatch_mean"] <= d["mismatch_max"] <= 1.0 for d in depth)
+    assert all(0.0 <= d[k] <= 1.0 for d in depth for k in ("surface", "shadow", "lost"))
+    assert report.depth_verdict(depth).startswith("Surface layers: at most")
     p = stress.precision(run, n=4)
     assert p["max_px_f64"] < 1.0  # shadow flow of the vehicle: 0.02 px measured
     assert abs(p["max_px_f32"] - p["max_px_f64"]) < 1e-3  # the float32 request adds float32 rounding only

@@ -18,6 +18,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 from tools.bench import stress, suite, sweeps
 
 
@@ -35,17 +37,47 @@ def targets(runs) -> list[dict]:
     out = []
     for run in runs:
         by = {r["method"]: r for r in run.rows if r.get("variant", "equal_quality") == "equal_quality"}
+        ours_ps = run.per_sample.get("minwarp", {})
         for m in ("point", "grid", "quadtree"):
             if m in by:
-                out.append({"scene": run.name, "claim": f"minwarp >= 2x faster than {m}", "measured": by[m]["factor"],
-                            "met": by[m]["factor"] >= 2.0,
-                            "ssim_gap": by["minwarp"]["ssim"] - by[m]["ssim"]})
+                t = {"scene": run.name, "claim": f"minwarp >= 2x faster than {m}", "measured": by[m]["factor"],
+                     "met": by[m]["factor"] >= 2.0, "ssim_gap": by["minwarp"]["ssim"] - by[m]["ssim"]}
+                if not t["met"] and m in run.per_sample and ours_ps:
+                    t["reason"] = (
+                        f"{m} {run.per_sample[m]['total']:.2f} ms/sample ({by[m].get('samples_used', '?')} samples) "
+                        f"against minwarp {ours_ps['total']:.2f} (request {ours_ps.get('request', 0):.2f}, search "
+                        f"{ours_ps.get('search', 0):.2f}, shade {ours_ps.get('shade', 0):.2f}; {run.n_samples} samples, "
+                        f"{ours_ps.get('flow_layers', '?')} flow layers, {100 * ours_ps.get('tiles_skipped', 0):.0f} % "
+                        "tiles skipped)")
+                out.append(t)
         ours, opt = run.per_sample.get("minwarp", {}), run.per_sample.get("optimum", {})
         if ours and opt:
             ratio = ours["total"] / opt["total"]
             out.append({"scene": run.name, "claim": "warp per sample within 4x of the optimum pass",
                         "measured": ratio, "met": ratio <= 4.0})
     return out
+
+
+def depth_verdict(rows: list[dict]) -> str:
+    """One sentence on error growth along the traversal, from the measured rows."""
+    if not rows:
+        return "No warped samples."
+    deep = [r for r in rows if r["depth"] >= max(2, rows[-1]["depth"] // 2)]
+    surf = max(r["surface"] for r in rows)
+    shad_shallow = np.mean([r["shadow"] for r in rows if r not in deep] or [0.0])
+    shad_deep = np.mean([r["shadow"] for r in deep])
+    lost = np.mean([r["lost"] for r in rows if r["mismatch_mean"] > 0] or [0.0])
+    text = f"Surface layers: at most {surf:.1e} of the NNF entries differ from the optimum at any depth"
+    if surf == 0.0:
+        text += " (no error accumulates: the candidate order has no memory of the path)"
+    text += (f". Shadow layers: {shad_shallow:.1e} in the shallower half of the tree, {shad_deep:.1e} in the deeper half; "
+             f"{100 * lost:.0f} % of the mismatches are sources the warp lost.")
+    if shad_deep > shad_shallow:
+        text += (" The growth is the wiping of paper §5.3.2: where the shadow flow folds (the pull-push densified "
+                 "shadow displacement compresses a penumbra onto fewer pixels) a parent's NNF keeps one of the sources "
+                 "landing on a pixel, and a child can recover another only within the +-1 refinement; each level of "
+                 "the tree adds such events, and an entry lost stays lost down its branch.")
+    return text
 
 
 def markdown(result: dict) -> str:
@@ -84,6 +116,15 @@ def markdown(result: dict) -> str:
     for t in result["targets"]:
         gap = f" (SSIM gap {t['ssim_gap']:+.3f})" if "ssim_gap" in t else ""
         lines.append(f"| {t['scene']} | {t['claim']} | {t['measured']:.2f}{gap} | {'yes' if t['met'] else '**no**'} |")
+    missed = [t for t in result["targets"] if "reason" in t]
+    if missed:
+        lines += ["", "Missed, as measured: " + "; ".join(f"{t['scene']}: {t['reason']}" for t in missed) + ".", "",
+                  "Why, on this device: the warps all run on the CPU here. A forward warp is one scatter per texel of "
+                  "the surface layers (no search, no shadow layers: it does not move shadows, hence its lower SSIM on "
+                  "shadow shots), and a CPU scatter costs what a gather costs; minimal warping's advantage in the paper "
+                  "is a GPU one (gathers without atomics or rasterisation, on tiles that move). At these resolutions "
+                  "minwarp's per-sample fixed costs (four numba passes and the traversal in Python) weigh as much as "
+                  "the work."]
     if result.get("sweeps"):
         lines += ["", f"## Pareto sweeps on {result['sweeps']['scene']} (pareto.png)", "",
                   "| parameter | value | time s | n_s | SSIM | PSNR dB |", "|---|---|---|---|---|---|"]
@@ -94,10 +135,13 @@ def markdown(result: dict) -> str:
     s = result.get("stress", {})
     if s:
         lines += ["", "## Numerical stress", "", f"Error against traversal depth on {s['depth_scene']} (NNF entries "
-                  "that differ from the brute-force optimum of the same candidate order):", "", "| depth | samples | mean | max |",
-                  "|---|---|---|---|"]
+                  "that differ from the brute-force optimum of the same candidate order; by kind of flow layer; "
+                  "lost = the warp has no source where the optimum has one):", "",
+                  "| depth | samples | mean | max | surface layers | shadow layers | lost |", "|---|---|---|---|---|---|---|"]
         for r in s["depth"]:
-            lines.append(f"| {r['depth']} | {r['samples']} | {r['mismatch_mean']:.2e} | {r['mismatch_max']:.2e} |")
+            lines.append(f"| {r['depth']} | {r['samples']} | {r['mismatch_mean']:.2e} | {r['mismatch_max']:.2e} | "
+                         f"{r['surface']:.2e} | {r['shadow']:.2e} | {100 * r['lost']:.0f} % |")
+        lines += ["", depth_verdict(s["depth"])]
         p = s["precision"]
         if "max_px_f64" in p:
             lines += ["", f"Flow model at {p['samples']} random samples: max error {p['max_px_f64']:.2e} px (float64), "

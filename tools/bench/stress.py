@@ -24,7 +24,10 @@ import numpy as np
 
 
 def depth_error(run, max_samples: int = 240) -> list[dict]:
-    """[{depth, samples, mismatch_mean, mismatch_max}] over the first ``max_samples`` steps."""
+    """[{depth, samples, mismatch_mean, mismatch_max, surface, shadow, lost}] over the first
+    ``max_samples`` steps: the NNF mismatch against the brute-force optimum per sample, its mean
+    over surface and over shadow flow layers, and the share of mismatches where the warp lost
+    the source the optimum has (wiping)."""
     from gpu import executor as ex
     from gpu.cpu import CpuExecutor
 
@@ -33,19 +36,30 @@ def depth_error(run, max_samples: int = 240) -> list[dict]:
     depth = np.zeros(plan.n_samples, np.int64)
     for i in range(1, plan.n_samples):
         depth[i] = depth[plan.parent[i]] + 1
-    per: dict[int, list[float]] = {}
+    per: dict[int, list] = {}
 
     def check(st):
         if st.index == 0:
             return
         ref, _ = ex.forward_splat_reference(st.flow, st.magnification, st.scene.valid)
         either = (ref >= 0) | (st.nnf >= 0)
-        per.setdefault(int(depth[st.index]), []).append(float(np.mean(ref[either] != st.nnf[either])) if either.any() else 0.0)
+        bad = either & (ref != st.nnf)
+        kinds = st.scene.flow_kind
+        counts = [(int(bad[kinds == k].sum()), int(either[kinds == k].sum())) for k in (0, 1)]
+        per.setdefault(int(depth[st.index]), []).append(
+            (bad.sum() / max(1, either.sum()), counts, int((bad & (st.nnf < 0)).sum()), int(bad.sum())))
 
     n = min(plan.n_samples, max_samples)
     CpuExecutor(on_sample=check, skip_tiles=False).replay(c["ldi"], c["model"], plan, progressive=n / plan.n_samples)
-    return [{"depth": d, "samples": len(v), "mismatch_mean": float(np.mean(v)), "mismatch_max": float(np.max(v))}
-            for d, v in sorted(per.items())]
+    out = []
+    for d, v in sorted(per.items()):
+        frac = [x[0] for x in v]
+        surf = sum(x[1][0][0] for x in v) / max(1, sum(x[1][0][1] for x in v))
+        shad = sum(x[1][1][0] for x in v) / max(1, sum(x[1][1][1] for x in v))
+        lost = sum(x[2] for x in v) / max(1, sum(x[3] for x in v))
+        out.append({"depth": d, "samples": len(v), "mismatch_mean": float(np.mean(frac)), "mismatch_max": float(np.max(frac)),
+                    "surface": float(surf), "shadow": float(shad), "lost": float(lost)})
+    return out
 
 
 def precision(run, n: int = 16, seed: int = 3) -> dict:

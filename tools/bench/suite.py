@@ -227,6 +227,7 @@ def run_scene(scene: BenchScene, cfg: BenchConfig, log=print, gl_ctx=None) -> Sc
         if method == "minwarp":
             run.per_sample[method]["tiles_skipped"] = 1.0 - st.get("tile_searched_fraction", 1.0)
             run.per_sample[method]["tree_depth"] = plan.tree_depth
+            run.per_sample[method]["flow_layers"] = st.get("flow_layers", 0)
 
     n_direct = min(plan.n_samples, cfg.direct_samples)
     sec, out, st = timed(lambda s: DirectSearch(premultiplied=True).replay(
