@@ -73,10 +73,10 @@ def depth_verdict(rows: list[dict]) -> str:
     text += (f". Shadow layers: {shad_shallow:.1e} in the shallower half of the tree, {shad_deep:.1e} in the deeper half; "
              f"{100 * lost:.0f} % of the mismatches are sources the warp lost.")
     if shad_deep > shad_shallow:
-        text += (" The growth is the wiping of paper §5.3.2: where the shadow flow folds (the pull-push densified "
-                 "shadow displacement compresses a penumbra onto fewer pixels) a parent's NNF keeps one of the sources "
-                 "landing on a pixel, and a child can recover another only within the +-1 refinement; each level of "
-                 "the tree adds such events, and an entry lost stays lost down its branch.")
+        text += (" The growth is on shadow layers only, consistent with the wiping of paper §5.3.2: where the "
+                 "shadow flow folds (the pull-push densified shadow displacement compresses a penumbra onto fewer "
+                 "pixels) a parent's NNF keeps one of the sources landing on a pixel, and a child can recover another "
+                 "only within the +-1 refinement, so such events add up down a branch.")
     return text
 
 
