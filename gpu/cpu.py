@@ -696,33 +696,8 @@ def sample_state(ldi: Ldi, flow: FlowModel, plan: Plan, index: int, **options) -
 
 
 def warmup() -> None:
-    """Compile the kernels (numba compiles on first call): replays a tiny two-layer plan."""
-    from flowschema.domain import SampleDomain
-    from flowschema.plan import OutputSpec
-
-    h = w = 4
-    depth = np.full((2, h, w), 5.0, np.float32)
-    depth[1] = 9.0
-    yy, xx = np.mgrid[0:h, 0:w]
-    root = np.stack(np.broadcast_arrays(xx + 0.5, yy + 0.5, depth), axis=-1).astype(np.float32)
-    zeros = lambda *s: np.zeros(s, np.float32)  # noqa: E731
-    from usd_plugin.snapshot import CameraState
-
-    ldi = Ldi(color=zeros(2, h, w, 3), depth=depth, position=zeros(2, h, w, 3), normal=zeros(2, h, w, 3),
-              albedo=zeros(2, h, w, 3), object_id=np.zeros((2, h, w), np.int32),
-              prim_id=np.zeros((2, h, w), np.int32), bary=zeros(2, h, w, 2), irradiance=zeros(2, h, w, 1, 3),
-              visibility=zeros(2, h, w, 1), camera=CameraState("/c", np.eye(4), 5.0, 3.6, 3.6), time=0.0,
-              frame=0.0, light_kinds=("rect",), shading="lit")
-    dom = SampleDomain(("time",))
-    flow = FlowModel(domain=dom, pilots=np.array([[0.0], [1.0]]), root=root, weights=zeros(2, h, w, 2, 3),
-                     valid=np.ones((2, h, w), bool), kernel_scale=2.0)
-    plan = Plan(domain=dom, p=1.0, b=np.ones(1), samples=np.array([[0.0], [0.1]]),
-                parent=np.array([-1, 0], np.int32), stack_pops=np.zeros(2, np.int32),
-                stack_pushes=np.array([1, 0], np.uint8), tile_size=0, tile_clusters=np.zeros((0, 0), np.int32),
-                cluster_bounds=np.zeros((0, 1)), cluster_updates=np.zeros((2, 0), np.uint8),
-                aggregation=(np.array([0, 1, 2]), np.zeros(2, np.int64), np.full(2, 0.5)),
-                outputs=(OutputSpec("beauty", "single"),))
-    CpuExecutor().replay(ldi, flow, plan)
+    """Compile the kernels (numba compiles on first call): replays :func:`gpu.executor.warmup_case`."""
+    CpuExecutor().replay(*ex.warmup_case())
 
 
 __all__ = ["CpuExecutor", "SampleState", "replay", "sample_state", "path_plan", "warmup", "SEARCH_MODES", "MinwarpError"]

@@ -48,7 +48,7 @@ from flowschema.flow import FlowModel
 from flowschema.ldi import Ldi
 from flowschema.plan import Plan
 from gpu import executor as ex
-from gpu.cpu import _request_flow
+from gpu.cpu import _accumulate, _request_flow
 from usd_plugin.errors import MinwarpError
 
 #: relative warped-depth spread of a triangle's corners above which it spans a depth edge
@@ -321,23 +321,6 @@ def _count_triangles(leaves, counts, cap):
     return n_tri
 
 
-@njit(parallel=True, cache=False)
-def _accumulate(rgb, defined, h, w, outputs, weights, acc_rgb, acc_w):
-    """acc_rgb[o] += a * rgb, acc_w[o] += a over defined pixels, for every (o, a) of the row."""
-    n = outputs.shape[0]
-    n_c = weights.shape[1]
-    for y in prange(h):
-        for j in range(n):
-            o = outputs[j]
-            for i in range(y * w, y * w + w):
-                if not defined[i]:
-                    continue
-                for c in range(3):
-                    acc_rgb[o, i, c] += weights[j, c if n_c == 3 else 0] * np.float64(rgb[i, c])
-                for c in range(n_c):
-                    acc_w[o, i, c] += weights[j, c]
-
-
 # --- the shared replay ---------------------------------------------------------------------------
 
 
@@ -386,6 +369,7 @@ class ForwardWarper:
         n_c = 3 if np.ndim(plan.aggregation[2]) == 2 else 1
         acc_rgb = np.zeros((n_o, n_px, 3), np.float64)
         acc_w = np.zeros((n_o, n_px, n_c), np.float64)
+        acc_cov = np.zeros((n_o, n_px), np.float64)  # unused: a forward warp cannot tell a hole from the environment
         total = np.zeros((n_o, n_c), np.float64)
         timing = {"request": 0.0, "warp": 0.0, "aggregate": 0.0}
         counters: dict = {}
@@ -403,7 +387,8 @@ class ForwardWarper:
             t2 = time.perf_counter()
             outs, vals = ex.aggregation_row(plan, i)
             if outs.size:
-                _accumulate(rgb, zbuf < np.inf, h, w, outs, vals, acc_rgb, acc_w)
+                drawn = zbuf < np.inf
+                _accumulate(rgb, drawn, drawn, h, w, outs, vals, acc_rgb, acc_w, acc_cov)
                 np.add.at(total, outs, vals)
             t3 = time.perf_counter()
             timing["request"] += t1 - t0
@@ -440,39 +425,15 @@ def draw_leaves(layers: SurfaceLayers, j: int, q, leaves, counts, cap, mode: int
 
 
 def warmup() -> None:
-    """Compile the kernels of every forward competitor on a tiny plan (numba compiles on the
-    first call), so benchmark timings exclude JIT time."""
-    from flowschema.domain import SampleDomain
-    from flowschema.plan import OutputSpec
+    """Compile the kernels of every forward competitor on :func:`gpu.executor.warmup_case` (numba
+    compiles on the first call), so benchmark timings exclude JIT time."""
     from gpu.competitors.grid import GridWarp
     from gpu.competitors.quadtree import QuadtreeWarp
     from gpu.competitors.splat import PointSplat
-    from usd_plugin.snapshot import CameraState
 
-    h = w = 8
-    depth = np.full((2, h, w), 5.0, np.float32)
-    depth[1] = 9.0
-    yy, xx = np.mgrid[0:h, 0:w]
-    root = np.stack(np.broadcast_arrays(xx + 0.5, yy + 0.5, depth), axis=-1).astype(np.float32)
-    zeros = lambda *s: np.zeros(s, np.float32)  # noqa: E731
-    ldi = Ldi(color=zeros(2, h, w, 3), depth=depth, position=zeros(2, h, w, 3), normal=zeros(2, h, w, 3),
-              albedo=zeros(2, h, w, 3), object_id=np.zeros((2, h, w), np.int32),
-              prim_id=np.zeros((2, h, w), np.int32), bary=zeros(2, h, w, 2), irradiance=zeros(2, h, w, 0, 3),
-              visibility=zeros(2, h, w, 0), camera=CameraState("/c", np.eye(4), 5.0, 3.6, 3.6), time=0.0,
-              frame=0.0, shading="albedo")
-    dom = SampleDomain(("time",))
-    weights = zeros(2, h, w, 2, 3)
-    weights[..., 1, 0] = 0.5
-    flow = FlowModel(domain=dom, pilots=np.array([[0.0], [1.0]]), root=root, weights=weights,
-                     valid=np.ones((2, h, w), bool), kernel_scale=2.0)
-    plan = Plan(domain=dom, p=1.0, b=np.ones(1), samples=np.array([[0.0], [0.5]]),
-                parent=np.array([-1, 0], np.int32), stack_pops=np.zeros(2, np.int32),
-                stack_pushes=np.array([1, 0], np.uint8), tile_size=0, tile_clusters=np.zeros((0, 0), np.int32),
-                cluster_bounds=np.zeros((0, 1)), cluster_updates=np.zeros((2, 0), np.uint8),
-                aggregation=(np.array([0, 1, 2]), np.zeros(2, np.int64), np.full(2, 0.5)),
-                outputs=(OutputSpec("beauty", "single"),))
+    case = ex.warmup_case(8, lit=False)
     for cls in (PointSplat, GridWarp, QuadtreeWarp):
-        cls().replay(ldi, flow, plan)
+        cls().replay(*case)
 
 
 __all__ = ["ForwardWarper", "SurfaceLayers", "DEPTH_EDGE", "EDGE_STRETCH", "MAX_EDGE", "warmup", "draw_leaves"]

@@ -155,7 +155,6 @@ class SceneRun:
     rows: list = field(default_factory=list)  # Table 1 rows
     per_sample: dict = field(default_factory=dict)  # method -> ms per sample by pass
     notes: list = field(default_factory=list)
-    images: dict = field(default_factory=dict)  # method -> (H, W, 4), kept for the sweeps
     context: dict = field(default_factory=dict)  # shot, effects, ldi, model, plan, reference
 
 
@@ -199,7 +198,6 @@ def run_scene(scene: BenchScene, cfg: BenchConfig, log=print, gl_ctx=None) -> Sc
         r = {"scene": scene.name, "effect": run.effects, "method": method, "time_s": time_s, "factor": None,
              "ssim": ssim, "psnr": psnr, "n_samples": plan.n_samples, **extra}
         run.rows.append(r)
-        run.images[method] = img
         log(f"bench: {scene.name}: {method:9s} {time_s:8.2f} s  SSIM {ssim:.3f}  PSNR {psnr:5.1f}"
             + (f"  ({', '.join(f'{k} {v}' for k, v in extra.items())})" if extra else ""))
         return r
