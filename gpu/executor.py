@@ -399,13 +399,16 @@ def traversal(plan: Plan, n_steps: int | None = None) -> Iterator[Step]:
 
 
 def aggregation_row(plan: Plan, i: int) -> tuple[np.ndarray, np.ndarray]:
-    """(outputs (n,) int64, weights (n, C) float64) of sample i; C = 1 or 3 (RGB weights)."""
+    """(outputs (n,) int64, weights (n, C) float64) of sample i; C = 1 or 3 (RGB weights).
+
+    Fresh writable arrays (a plan read from a file holds read-only ones), so the numba kernels
+    see one array type whatever the plan's origin and compile once."""
     indptr, indices, values = plan.aggregation
     a, b = int(indptr[i]), int(indptr[i + 1])
-    vals = np.asarray(values[a:b], np.float64)
+    vals = np.array(values[a:b], np.float64)
     if vals.ndim == 1:
         vals = vals[:, None]
-    return np.asarray(indices[a:b], np.int64), np.ascontiguousarray(vals)
+    return np.array(indices[a:b], np.int64), np.ascontiguousarray(vals)
 
 
 def accumulate_numpy(acc_rgb, acc_w, rgb, defined, outputs, weights, covered=None, acc_cov=None) -> None:

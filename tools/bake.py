@@ -143,6 +143,11 @@ def replay(plan_path, out_path, backend: str = "auto", progressive: float = 1.0,
     ldi, flow, plan, meta = usd_io.read_plan(plan_path)
     seconds["read"], t = time.perf_counter() - t, time.perf_counter()
     executor = make_executor(backend)
+    if executor.name == "cpu":  # numba compiles on the first call: timed apart from the replay
+        from gpu.cpu import warmup
+
+        warmup()
+        seconds["compile"], t = time.perf_counter() - t, time.perf_counter()
     stats: dict = {}
     try:
         images = executor.replay(ldi, flow, plan, progressive=progressive, stats=stats)

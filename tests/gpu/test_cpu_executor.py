@@ -417,3 +417,16 @@ def test_sorted_shadow_layers_follow_their_surface():
     band = (xx >= 8) & (xx < 14) & ~inside  # the band moved 4 px right
     assert np.allclose(last["rgb"][band], 0.0, atol=1e-7)
     assert np.all(last["rgb"][(xx >= 4) & (xx < 8)] > 0.1)
+
+
+def test_a_plan_read_from_a_file_reuses_the_compiled_kernels():
+    import gpu.cpu as cpu
+
+    ldi, flow, plan, _ = rgb_weight_scene()
+    CpuExecutor().replay(ldi, flow, plan)
+    for a in plan.aggregation:
+        a.setflags(write=False)  # as flowschema.usd_io hands them out
+    kernels = {n: k for n, k in vars(cpu).items() if hasattr(k, "signatures")}
+    before = {n: len(k.signatures) for n, k in kernels.items()}
+    CpuExecutor().replay(ldi, flow, plan)
+    assert {n: len(k.signatures) for n, k in kernels.items()} == before  # no second compile
