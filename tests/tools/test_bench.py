@@ -89,6 +89,8 @@ def test_stress_sections(tiny_run, tmp_path):
     assert "--p" in stress.extreme_blur(run)["error"]
     m = stress.memory(run)
     assert m["1024"]["flow_bytes"] == int(m["flow_bytes"] * 1024 * 1024 / (24 * 24))
+    near = stress.near_plane(tmp_path / "near")
+    assert near["exit_code"] == 2 and not near["plan_written"] and "--max-samples" in near["message"]
     bad = stress.bad_input(tmp_path / "bad", run.context["path"])
     assert [b["exit_code"] for b in bad] == [2, 2, 2] and not any(b["output_written"] for b in bad)
     assert all(b["message"] for b in bad)

@@ -158,6 +158,11 @@ def markdown(result: dict) -> str:
                   f"{m['plan_bytes'] / 2**10:.0f} KiB; at 1024^2: LDI {m['1024']['ldi_bytes'] / 2**20:.0f} MiB, flow "
                   f"{m['1024']['flow_bytes'] / 2**20:.0f} MiB, executor {m['1024']['executor_bytes'] / 2**20:.0f} MiB; "
                   f"at 4096^2: flow {m['4096']['flow_bytes'] / 2**30:.1f} GiB."]
+        n = s.get("near_plane")
+        if n:
+            lines += ["", f"Object at the near plane ({n['near']} units in front of an f/2 lens focused at "
+                      f"{n['focus_distance']:.0f}): `minwarp bake` exit {n['exit_code']}, plan written: "
+                      f"{n['plan_written']}: `{n['message']}`"]
         lines += ["", "Bad input through `minwarp`:", ""]
         for b in s["bad_input"]:
             lines.append(f"- {b['case']}: exit {b['exit_code']}, output written: {b['output_written']}: `{b['message']}`")
@@ -213,6 +218,7 @@ def run(quick: bool, out: Path, json_path: Path | None = None, log=print) -> dic
     deepest = max(runs, key=lambda r: r.context["plan"].tree_depth)
     stress_out = {"depth_scene": deepest.name, "depth": stress.depth_error(deepest), "precision": stress.precision(sweep_run),
                   "extreme_blur": stress.extreme_blur(sweep_run), "memory": stress.memory(sweep_run),
+                  "near_plane": stress.near_plane(out / "near_plane"),
                   "bad_input": stress.bad_input(out / "bad_input", sweep_run.context["path"])}
     table2 = []
     for r in runs:

@@ -11,6 +11,9 @@
   below a pixel): the one-line error a user sees;
 - ``memory``: bytes per stage (LDI, flow model, plan, executor state) at the bench resolution
   and scaled per pixel to 1024^2 and 4096^2 (the arrays scale with pixels; the plan does not);
+- ``near_plane``: a quad 0.05 scene units in front of an f/2 lens focused at 500 (1e-4 of the
+  focus distance) over a back plane: the blur it would need, and the one line ``minwarp bake``
+  answers with;
 - ``bad_input``: NaN points, an infinite f-stop and a zero-size image through the ``minwarp``
   command: exit code and the one line printed.
 """
@@ -115,11 +118,47 @@ def memory(run) -> dict:
     return out
 
 
+def _run_cli(argv) -> tuple[int, str]:
+    """(exit code, last line on stderr) of ``minwarp argv``."""
+    from tools import cli
+
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        try:
+            code = cli.main(argv)
+        except SystemExit as e:  # argparse rejects some values itself
+            code = e.code
+    lines = [ln for ln in err.getvalue().splitlines() if ln.strip() and "skipped" not in ln]
+    return code, lines[-1] if lines else ""
+
+
+def near_plane(workdir, near: float = 0.05) -> dict:
+    from pxr import Gf, Usd, UsdGeom
+
+    workdir.mkdir(parents=True, exist_ok=True)
+    path = workdir / "near_plane.usda"
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, "Y")
+    cam = UsdGeom.Camera.Define(stage, "/World/Camera")
+    cam.CreateFocalLengthAttr(35.0)
+    cam.CreateHorizontalApertureAttr(36.0)
+    cam.CreateFStopAttr(2.0)
+    cam.CreateFocusDistanceAttr(500.0)
+    cam.CreateClippingRangeAttr(Gf.Vec2f(0.01, 1e5))
+    for name, depth, size in (("Near", near, 0.3 * near), ("Back", 800.0, 1000.0)):
+        mesh = UsdGeom.Mesh.Define(stage, f"/World/{name}")
+        mesh.CreatePointsAttr([(-size, -size, -depth), (size, -size, -depth), (size, size, -depth), (-size, size, -depth)])
+        mesh.CreateFaceVertexCountsAttr([4])
+        mesh.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+    stage.GetRootLayer().Save()
+    out = workdir / "near_plane.plan.usdc"
+    code, line = _run_cli(["bake", str(path), "--res", "24x24", "-o", str(out)])
+    return {"near": near, "focus_distance": 500.0, "exit_code": code, "message": line, "plan_written": out.exists()}
+
+
 def bad_input(workdir, scene) -> list[dict]:
     """``scene``: a valid USD shot for the flag cases."""
     from pxr import Usd, UsdGeom
-
-    from tools import cli
 
     workdir.mkdir(parents=True, exist_ok=True)
     stage_path = workdir / "nan_points.usda"
@@ -135,13 +174,7 @@ def bad_input(workdir, scene) -> list[dict]:
              ("zero-size image", ["ldi", scene, "--res", "0x16", "-o", str(workdir / "c.exr")])]
     out = []
     for name, argv in cases:
-        err = io.StringIO()
-        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-            try:
-                code = cli.main(argv)
-            except SystemExit as e:  # argparse rejects some values itself
-                code = e.code
-        lines = [ln for ln in err.getvalue().splitlines() if ln.strip()]
-        out.append({"case": name, "exit_code": code, "message": lines[-1] if lines else "",
+        code, line = _run_cli(argv)
+        out.append({"case": name, "exit_code": code, "message": line,
                     "output_written": any((workdir / f).exists() for f in ("a.exr", "b.exr", "c.exr"))})
     return out
