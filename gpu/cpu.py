@@ -24,6 +24,10 @@ Per step i >= 1 (sample ``s_i`` from its parent on the traversal stack):
      when that foreground moves back, even without layer sorting).
    - ``direct`` (Alg. 1): the best accepted candidate among the sources ``r0 + [-p, p]^2``,
      r0 the parent's NNF at x.
+   - ``splat``: not a minimal warp but the point-splatting competitor in the same executor
+     (paper §6.2): every source of the layer is z-splatted to the pixel containing its q, on all
+     tiles, the parent unused; the rest of the step is unchanged, so the benchmark compares the
+     warp pass alone.
 
    Acceptance and order are those of :mod:`gpu.executor` (``||x - q||_inf < m(r)``, nearest
    depth wins, then the closest landing); the NNF stays integer.
@@ -63,7 +67,7 @@ from flowschema.plan import Plan
 from gpu import executor as ex
 from usd_plugin.errors import MinwarpError
 
-SEARCH_MODES = ("occlusion", "direct")
+SEARCH_MODES = ("occlusion", "direct", "splat")
 
 _KAPPA = ex.DISTANCE_WEIGHT
 _INF = np.inf
@@ -261,6 +265,34 @@ def _search(cand, parent, parent_depth, out, out_depth, active, h, w, tile, radi
                     out_depth[f, i] = cand[f, best, 2]
                 else:
                     out_depth[f, i] = np.float32(np.inf)
+
+
+@njit(parallel=True, cache=False)
+def _splat(cand, out, out_depth, h, w):
+    """Point splatting (search mode ``splat``, paper §6.2 "point"): per flow layer every valid
+    source goes to the output pixel containing its q, nearest depth wins, ties to the smaller
+    source index (sources visited in index order, replaced only by a strictly nearer one): the
+    GL runtime's splat.glsl, bit for bit. out (F, N) int32 NNF (-1: nothing landed), out_depth
+    (F, N) float32 (inf there)."""
+    n_f = cand.shape[0]
+    n = h * w
+    for f in prange(n_f):
+        for i in range(n):
+            out[f, i] = -1
+            out_depth[f, i] = np.inf
+        for r in range(n):
+            m = cand[f, r, 3]
+            qz = cand[f, r, 2]
+            if m == 0.0 or not (qz >= 0.0) or not (qz < np.inf):
+                continue
+            fx = math.floor(cand[f, r, 0])
+            fy = math.floor(cand[f, r, 1])
+            if fx < 0.0 or fy < 0.0 or fx >= w or fy >= h:
+                continue
+            t = int(fy) * w + int(fx)
+            if qz < out_depth[f, t]:
+                out_depth[f, t] = qz
+                out[f, t] = r
 
 
 @njit(cache=False, inline="always")
@@ -597,8 +629,12 @@ class CpuExecutor:
                 nnf, depth = pool.pop() if pool else (np.empty((n_f, h, w), np.int32), np.empty((n_f, h, w), np.float32))
                 active = ex.active_tiles(plan, clusters, i) if self.skip_tiles else all_tiles
                 pnnf, pdepth = states[step.parent]
-                _search(cand_f, flat(pnnf), flat(pdepth), flat(nnf), flat(depth), active,
-                        h, w, tile, radius, mode, kappa)
+                if self.search == "splat":
+                    active = all_tiles
+                    _splat(cand_f, flat(nnf), flat(depth), h, w)
+                else:
+                    _search(cand_f, flat(pnnf), flat(pdepth), flat(nnf), flat(depth), active,
+                            h, w, tile, radius, mode, kappa)
                 tiles_searched += int(active.sum())
                 tiles_total += active.size
             t2 = time.perf_counter()

@@ -39,7 +39,7 @@ from gpu import executor as ex
 from gpu import shaders
 from usd_plugin.errors import MinwarpError
 
-SEARCH_MODES = ("occlusion", "direct")
+SEARCH_MODES = ("occlusion", "direct", "splat")
 #: the largest storage buffer the runtime allocates (llvmpipe's cap on one SSBO)
 MAX_BUFFER_BYTES = 128 * 1024 * 1024
 #: the largest pilot-offset chunk of one flow layer (a buffer of its own; tests lower it)
@@ -199,7 +199,10 @@ class _Replay:
         self.p_request = self.o.program("request.glsl")
         self.p_mag = self.o.program("magnification.glsl", JUMP_D=float(ex.JACOBIAN_JUMP), M_MIN_D=float(ex.M_MIN),
                                     M_MAX_D=float(ex.M_MAX), **common)
-        self.p_search = self.o.program("search.glsl", MODE=SEARCH_MODES.index(self.o.search), **common)
+        if self.o.search == "splat":
+            self.p_splat = self.o.program("splat.glsl")
+        else:
+            self.p_search = self.o.program("search.glsl", MODE=SEARCH_MODES.index(self.o.search), **common)
         self.p_copy = self.o.program("copy_tiles.glsl")
         self.p_shade = self.o.program(
             "shade.glsl", N_SURFACE=sc.n_layers, N_LIGHTS=max(sc.n_lights, 1), N_LIGHTS_USED=sc.n_lights,
@@ -304,7 +307,22 @@ class _Replay:
         m.run(*self._grid(n), self.n_f)
         self.ctx.memory_barrier()
 
+    def splat(self, out_set):
+        """Search mode ``splat``: the forward z-splat of splat.glsl into ``out_set``, all tiles."""
+        p = self.p_splat
+        out_set[0].bind_to_storage_buffer(2)
+        out_set[1].bind_to_storage_buffer(3)
+        self.b_cand.bind_to_storage_buffer(4)
+        p["u_w"].value, p["u_h"].value = self.w, self.h
+        for stage in range(4):
+            p["u_pass"].value = stage
+            p.run(*self._grid(self.n), self.n_f)
+            self.ctx.memory_barrier()
+
     def search(self, parent_set, out_set, active: np.ndarray):
+        if self.o.search == "splat":
+            self.splat(out_set)
+            return
         flat = active.reshape(-1).astype(bool)
         on = np.nonzero(flat)[0]
         off = np.nonzero(~flat)[0]
@@ -403,7 +421,8 @@ class _Replay:
                 cur, active = self.root_set, all_tiles
             else:
                 cur = pool.pop() if pool else self._new_set()
-                active = ex.active_tiles(plan, self.clusters, i) if self.o.skip_tiles else all_tiles
+                active = (ex.active_tiles(plan, self.clusters, i) if self.o.skip_tiles and self.o.search != "splat"
+                          else all_tiles)
                 self.search(states[step.parent], cur, active)
                 searched += int(active.sum())
                 tiles_total += active.size

@@ -430,3 +430,18 @@ def test_a_plan_read_from_a_file_reuses_the_compiled_kernels():
     before = {n: len(k.signatures) for n, k in kernels.items()}
     CpuExecutor().replay(ldi, flow, plan)
     assert {n: len(k.signatures) for n, k in kernels.items()} == before  # no second compile
+
+
+def test_splat_mode_is_a_z_splat_from_the_root():
+    ldi, inside, bg, fg = square_scene(24, 32, box=(6, 14, 8, 16), seed=6)
+    off = np.zeros((2, 24, 32, 3), np.float32)
+    off[0, ..., 0] = np.where(inside, 16.0, 0.0)  # the square: +2 px per 1/8 of time
+    flow = linear_flow(TIME, ldi.depth, [off])
+    plan = chain_plan(TIME, np.arange(4) / 8.0)
+    executor, states = record(search="splat")
+    out = executor.replay(ldi, flow, plan)["beauty"]
+    ys, xs = np.nonzero(inside)
+    last = states[-1]  # 6 px to the right; the square wins the z-test over the background it covers
+    assert np.array_equal(last["pick_src"][ys, xs + 6], (ys * 32 + xs).astype(np.int32))
+    assert np.array_equal(last["rgb"][ys, xs + 6], fg[ys, xs])
+    assert np.isfinite(out).all() and np.all(last["active"] == 1)

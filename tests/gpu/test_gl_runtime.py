@@ -325,3 +325,23 @@ def test_no_egl_is_one_clear_error(monkeypatch):
     monkeypatch.setattr(moderngl, "create_standalone_context", fail)
     with pytest.raises(MinwarpError, match=r"^no EGL / OpenGL 4.3 context available: eglGetDisplay failed$"):
         create_context()
+
+
+def test_point_splat_mode_matches_the_cpu_and_leaves_holes_under_magnification(gl_ctx):
+    ldi, inside, bg, fg = square_scene(32, 40, box=(8, 20, 10, 24), seed=4)
+    h, w = 32, 40
+    off = np.zeros((2, h, w, 3), np.float32)
+    yy, xx = np.mgrid[0:h, 0:w]
+    stretch = 8.0 * (xx - w / 2) / w  # the background: stretched by 1.1 x at s = 1/2
+    off[0, ..., 0] = np.where(inside, 8.0, stretch)  # the square: +1 px per 1/8 of time
+    off[1, ..., 0] = stretch
+    flow = linear_flow(TIME, ldi.depth, [off])
+    plan = chain_plan(TIME, np.arange(5) / 8.0)
+    out, _, _ = compare(gl_ctx, ldi, flow, plan, search="splat")
+    gl, states = states_of(GlExecutor, gl_ctx, search="splat")
+    gl.replay(ldi, flow, plan)
+    last = states[-1]
+    # the square shifted by 4 px exactly; the stretched back layer has pixels nothing landed on
+    ys, xs = np.nonzero(inside)
+    assert np.array_equal(last["nnf"][0][ys, xs + 4], (ys * w + xs).astype(np.int32))
+    assert np.any(last["nnf"][1][:, w // 2:w - 3] < 0)  # holes: no source landed there

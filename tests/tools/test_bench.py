@@ -33,12 +33,16 @@ def test_every_method_has_a_row_with_its_error_and_factor(tiny_run):
     ours = run.rows[0]
     assert ours["method"] == "minwarp" and ours["factor"] == 1.0
     for r in run.rows[1:]:  # comparable quality, or said otherwise
-        if r.get("variant") != "equal_time" and r["method"] != "direct":
+        if r.get("variant") != "equal_time" and r["method"] != "direct" and r.get("runtime") != "gl":
             assert (r["ssim"] >= ours["ssim"] - suite.SSIM_MATCH) == r["quality_reached"], r
             assert 1 <= r.get("samples_used", r.get("spp")) <= max(ours["n_samples"], suite.SPP_LADDER[-1])
+    gl = {r["method"]: r for r in run.rows if r.get("runtime") == "gl"}
     for r in run.rows:
         assert r["time_s"] > 0 and np.isfinite(r["ssim"]) and -1 <= r["ssim"] <= 1
-        assert r["factor"] == pytest.approx(r["time_s"] / ours["time_s"])
+        base = gl["minwarp"] if r.get("runtime") == "gl" else ours
+        assert r["factor"] == pytest.approx(r["time_s"] / base["time_s"])
+    if gl:  # the same runtime, only the warp pass differs: minwarp's GL image is the CPU one
+        assert set(gl) == {"minwarp", "point"} and gl["minwarp"]["ssim"] == pytest.approx(ours["ssim"], abs=1e-4)
     direct = next(r for r in run.rows if r["method"] == "direct")
     assert direct["extrapolated_from"] == 2 and direct["search_radius_px"] >= 1.0
     # equal quality: the fewest ladder spp whose SSIM comes within SSIM_MATCH of minwarp's (or a note)

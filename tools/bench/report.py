@@ -36,7 +36,19 @@ def targets(runs) -> list[dict]:
     per-sample cost within 4x of the optimum pass; comparable SSIM (within 0.01)."""
     out = []
     for run in runs:
-        by = {r["method"]: r for r in run.rows if r.get("variant", "equal_quality") == "equal_quality"}
+        by = {r["method"]: r for r in run.rows
+              if r.get("variant", "equal_quality") == "equal_quality" and r.get("runtime") != "gl"}
+        gl = {r["method"]: r for r in run.rows if r.get("runtime") == "gl"}
+        if "point" in gl:
+            ps_m, ps_p = run.per_sample["minwarp_gl"], run.per_sample["point_gl"]
+            t = {"scene": run.name, "claim": "minwarp >= 2x faster than point (GL runtime)",
+                 "measured": gl["point"]["factor"], "met": gl["point"]["factor"] >= 2.0,
+                 "ssim_gap": gl["minwarp"]["ssim"] - gl["point"]["ssim"]}
+            if not t["met"]:
+                t["reason"] = (f"GL point {ps_p['total']:.2f} ms/sample (splat {ps_p.get('search', 0):.2f}) against GL "
+                               f"minwarp {ps_m['total']:.2f} (search {ps_m.get('search', 0):.2f}); request "
+                               f"{ps_m.get('request', 0):.2f}, shade {ps_m.get('shade', 0):.2f} shared")
+            out.append(t)
         ours_ps = run.per_sample.get("minwarp", {})
         for m in ("point", "grid", "quadtree"):
             if m in by:
@@ -90,8 +102,8 @@ def markdown(result: dict) -> str:
              "## Table 1: time (s), factor against minwarp, SSIM / PSNR against the ray-traced reference", "",
              "| scene | effect | method | time s | factor | SSIM | PSNR dB | note |", "|---|---|---|---|---|---|---|---|"]
     for r in result["table1"]:
-        note = ", ".join(f"{k} {r[k]}" for k in ("variant", "spp", "samples_used", "extrapolated_from", "search_radius_px")
-                         if k in r)
+        note = ", ".join(f"{k} {r[k]}" for k in ("runtime", "variant", "spp", "samples_used", "extrapolated_from",
+                                                  "search_radius_px") if k in r)
         if r.get("quality_reached") is False:
             note += ", **misses minwarp's SSIM**"
         lines.append(f"| {r['scene']} | {r['effect']} | {r['method']} | {r['time_s']:.2f} | {r['factor']:.2f} | "
@@ -105,13 +117,24 @@ def markdown(result: dict) -> str:
     lines += ["", "## Per sample (ms): the warp beside the optimum pass", "",
               "| scene | minwarp request | search | shade | aggregate | total | tiles skipped | optimum request | lookup | "
               "total | ratio |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    gl_lines = []
     for name, ps in result["per_sample"].items():
+        g, gp = ps.get("minwarp_gl"), ps.get("point_gl")
+        if g and gp:
+            gl_lines.append(f"| {name} | {g.get('request', 0):.2f} | {g.get('search', 0):.2f} | {g.get('shade', 0):.2f} | "
+                            f"{g['total']:.2f} | {gp.get('search', 0):.2f} | {gp['total']:.2f} | "
+                            f"{gp['total'] / g['total']:.2f} |")
         m, o = ps.get("minwarp", {}), ps.get("optimum", {})
         if m and o:
             lines.append(f"| {name} | {m.get('request', 0):.2f} | {m.get('search', 0):.2f} | {m.get('shade', 0):.2f} | "
                          f"{m.get('aggregate', 0):.2f} | {m['total']:.2f} | {100 * m.get('tiles_skipped', 0):.0f} % | "
                          f"{o.get('request', 0):.2f} | {o.get('lookup', 0):.2f} | {o['total']:.2f} | "
                          f"{m['total'] / o['total']:.2f} |")
+    if gl_lines:
+        lines += ["", "GL runtime (ms per sample): minimal warping beside its own `splat` mode (the warp pass "
+                  "replaced by a forward z-splat, every other pass the same):", "",
+                  "| scene | request | search | shade | minwarp total | splat | point total | point / minwarp |",
+                  "|---|---|---|---|---|---|---|---|", *gl_lines]
     lines += ["", "## Targets", "", "| scene | claim | measured | met |", "|---|---|---|---|"]
     for t in result["targets"]:
         gap = f" (SSIM gap {t['ssim_gap']:+.3f})" if "ssim_gap" in t else ""

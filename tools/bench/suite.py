@@ -16,6 +16,10 @@ warm-up, each image compared with the ground truth (:func:`tools.quality.ssim_ps
 - ``accum``: the accumulation buffer, the scene rasterised with moderngl per sample (GL on this
   device: llvmpipe without a GPU); plans over ``accum_samples`` samples are extrapolated from a
   prefix like ``direct``;
+- ``minwarp`` and ``point`` once more with ``runtime: gl``: the GL runtime (llvmpipe without a
+  GPU) replaying the plan with the occlusion-aware search and with its ``splat`` mode, which
+  replaces the warp pass by a forward z-splat and keeps every other pass: the warp alone
+  compared in one runtime (factors against the GL minwarp);
 - ``raytrace``: distribution ray tracing (``minwarp reference``, seed 7) at *equal quality*
   (the fewest spp of 1, 2, 4, ... whose SSIM reaches minwarp's) and at *equal time* (the most
   spp that fit minwarp's time), paper Table 3.
@@ -258,9 +262,36 @@ def run_scene(scene: BenchScene, cfg: BenchConfig, log=print, gl_ctx=None) -> Sc
 
     minwarp = run.rows[0]
     _raytrace_rows(run, shot, effects, w, h, minwarp, row, render_reference)
+    if gl_ctx is not None:
+        _gl_rows(run, cfg, ldi, model, plan, shared + seconds["planning"], shared, row, gl_ctx)
+    gl_minwarp = next((r for r in run.rows if r["method"] == "minwarp" and r.get("runtime") == "gl"), None)
     for r in run.rows:
-        r["factor"] = r["time_s"] / minwarp["time_s"]
+        base = gl_minwarp if r.get("runtime") == "gl" else minwarp
+        r["factor"] = r["time_s"] / base["time_s"]
     return run
+
+
+def _gl_rows(run, cfg, ldi, model, plan, minwarp_fixed, shared, row, gl_ctx):
+    """minwarp and point splatting in the same GL runtime (:class:`gpu.runtime.GlExecutor`, search
+    ``occlusion`` and ``splat``): the same request, shading and aggregation passes, only the warp
+    pass differs; rows with ``runtime: gl``, factors against the GL minwarp."""
+    from gpu.runtime import GlExecutor
+
+    for method, search in (("minwarp", "occlusion"), ("point", "splat")):
+        e = GlExecutor(ctx=gl_ctx, search=search, premultiplied=True)
+        try:
+            e.replay(ldi, model, plan, progressive=1.0 / plan.n_samples)  # shader compile, untimed
+            t = time.perf_counter()
+            e.replay(ldi, model, plan, progressive=min(1.0, 4.0 / plan.n_samples))
+            reps = cfg.repeats if (time.perf_counter() - t) * plan.n_samples / 4.0 < 5.0 else 1
+            sec, out, st = timed(lambda s: e.replay(ldi, model, plan, stats=s), reps)
+        finally:
+            e.release()
+        row(method, (minwarp_fixed if method == "minwarp" else shared) + sec, out["beauty"], runtime="gl",
+            replay_s=sec, samples_used=plan.n_samples)
+        run.per_sample[f"{method}_gl"] = {k[: -len("_ms_per_sample")]: v for k, v in st.items()
+                                          if k.endswith("_ms_per_sample")}
+        run.per_sample[f"{method}_gl"]["total"] = 1e3 * sec / plan.n_samples
 
 
 def _equal_quality(run_at, target: float, n_samples: int, ref):
@@ -324,11 +355,13 @@ def gl_context_or_none(log=print):
 
 
 def summary(runs: list[SceneRun]) -> dict:
-    """Geometric-mean factors of each method over the scenes (only rows measured on all)."""
+    """Geometric-mean factors of each method over the scenes (equal-quality rows; the GL rows
+    under ``<method> (gl)``)."""
     out = {}
-    for m in METHODS:
-        f = [r["factor"] for run in runs for r in run.rows
-             if r["method"] == m and r.get("variant", "equal_quality") == "equal_quality"]
-        if f:
-            out[m] = float(math.exp(np.mean(np.log(f))))
+    for runtime, suffix in ((None, ""), ("gl", " (gl)")):
+        for m in METHODS:
+            f = [r["factor"] for run in runs for r in run.rows if r["method"] == m and r.get("runtime") == runtime
+                 and r.get("variant", "equal_quality") == "equal_quality"]
+            if f:
+                out[m + suffix] = float(math.exp(np.mean(np.log(f))))
     return out
