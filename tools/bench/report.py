@@ -142,12 +142,14 @@ def markdown(result: dict) -> str:
     missed = [t for t in result["targets"] if "reason" in t]
     if missed:
         lines += ["", "Missed, as measured: " + "; ".join(f"{t['scene']}: {t['reason']}" for t in missed) + ".", "",
-                  "Why, on this device: the warps all run on the CPU here. A forward warp is one scatter per texel of "
-                  "the surface layers (no search, no shadow layers: it does not move shadows, hence its lower SSIM on "
-                  "shadow shots), and a CPU scatter costs what a gather costs; minimal warping's advantage in the paper "
-                  "is a GPU one (gathers without atomics or rasterisation, on tiles that move). At these resolutions "
-                  "minwarp's per-sample fixed costs (four numba passes and the traversal in Python) weigh as much as "
-                  "the work."]
+                  "Why, on this device. CPU rows: a forward warp is one scatter per texel of the surface layers "
+                  "(no search and no shadow layers: it does not move shadows, hence its lower SSIM on shadow shots), "
+                  "and on a CPU a scatter costs what a gather costs; at these resolutions minwarp's fixed costs per "
+                  "sample (four numba passes, the traversal in Python) weigh as much as the work. GL rows (the same "
+                  "runtime, llvmpipe, which itself runs on the CPU): only the warp pass differs, and the "
+                  "occlusion-aware search costs about twice the z-splat, while the shared request pass is the largest "
+                  "part of both. The paper's factors are GPU ones: gathers without atomics or rasterisation, on the "
+                  "tiles that move."]
     if result.get("sweeps"):
         lines += ["", f"## Pareto sweeps on {result['sweeps']['scene']} (pareto.png)", "",
                   "| parameter | value | time s | n_s | SSIM | PSNR dB |", "|---|---|---|---|---|---|"]
