@@ -63,7 +63,13 @@ class Ldi:
     object_paths: tuple[str, ...] = ()
     shading: str = "lit"
     scene_path: str = ""
-    extra: dict = field(default_factory=dict)
+    extra: dict = field(default_factory=dict)  # JSON-able; "max_layers": the render's layer budget
+
+    @property
+    def max_layers(self) -> int:
+        """The most surfaces the render kept per ray (``extra["max_layers"]``; the layer count for
+        an LDI that does not say). A pixel with fewer covered layers saw every surface on its ray."""
+        return max(int(self.extra.get("max_layers", self.layer_count)), self.layer_count)
 
     @property
     def layer_count(self) -> int:

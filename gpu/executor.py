@@ -31,7 +31,8 @@ Conventions (both executors):
   a pixel across layers (the z-test between layers: occlusion). :func:`forward_splat_reference`
   is the brute-force optimum under this order.
 - **Environment.** A root ray that passes every surface of the LDI (fewer covered layers than
-  the LDI has, :attr:`Prepared.escapes`) ends in the empty environment: black, coverage 0, as
+  the render's layer budget :attr:`flowschema.ldi.Ldi.max_layers`, :attr:`Prepared.escapes`)
+  ends in the empty environment: black, coverage 0, as
   the ground truth sees a ray that hits nothing. At a sample where no surface layer has an
   accepted candidate for x, x shows the environment when x's root ray escapes; otherwise x is
   *undefined* (a disocclusion of something the LDI did not capture).
@@ -250,7 +251,7 @@ def prepare(ldi: Ldi, flow: FlowModel, sort: bool = True) -> Prepared:
         root=f32(root), weights=f32(weights), valid=np.ascontiguousarray(valid),
         flow_kind=np.asarray(kinds, np.int8), flow_layer=np.asarray(layers, np.int32),
         flow_light=np.asarray(lights, np.int32), shadow_index=shadow_index,
-        escapes=np.ascontiguousarray(cov.sum(axis=0) < n_layers), sorted=not identity,
+        escapes=np.ascontiguousarray(cov.sum(axis=0) < ldi.max_layers), sorted=not identity,
     )
 
 

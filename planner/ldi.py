@@ -88,6 +88,7 @@ def render_ldi(
         object_paths=_object_paths(snapshot),
         shading=shading,
         scene_path=str(scene_path),
+        extra={"max_layers": int(max_layers)},
     )
 
 

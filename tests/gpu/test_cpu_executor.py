@@ -445,3 +445,13 @@ def test_splat_mode_is_a_z_splat_from_the_root():
     assert np.array_equal(last["pick_src"][ys, xs + 6], (ys * 32 + xs).astype(np.int32))
     assert np.array_equal(last["rgb"][ys, xs + 6], fg[ys, xs])
     assert np.isfinite(out).all() and np.all(last["active"] == 1)
+
+
+def test_rays_that_saw_every_surface_escape_to_the_environment():
+    h, w = 8, 12
+    depth = np.full((1, h, w), 6.0, np.float32)  # one plane over the whole frame
+    ldi = make_ldi(np.full((1, h, w, 3), 0.5, np.float32), depth)
+    flow = linear_flow(TIME, depth, [np.zeros((1, h, w, 3), np.float32)])
+    assert not ex.prepare(ldi, flow).escapes.any()  # an LDI that does not say its budget: no ray escapes
+    ldi.extra["max_layers"] = 4  # rendered with 4 layers, one surface found: every ray passed it
+    assert ldi.max_layers == 4 and ex.prepare(ldi, flow).escapes.all()
