@@ -67,7 +67,7 @@ from flowschema.plan import Plan
 from gpu import executor as ex
 from usd_plugin.errors import MinwarpError
 
-SEARCH_MODES = ("occlusion", "direct", "splat")
+SEARCH_MODES = ex.SEARCH_MODES
 
 _KAPPA = ex.DISTANCE_WEIGHT
 _INF = np.inf

@@ -59,6 +59,8 @@ from usd_plugin.errors import MinwarpError
 
 #: weight of the landing distance (pixels) against depth in the candidate key (relative depth)
 DISTANCE_WEIGHT = 0.02
+#: search modes of the executors (gpu/cpu.py describes them): Alg. 2, Alg. 1, and the point-splat competitor
+SEARCH_MODES = ("occlusion", "direct", "splat")
 #: magnification bounds (the acceptance half-width, pixels); M_MIN a hair over half a pixel, so
 #: a source landing exactly half-way between two pixels is accepted by both (the key decides)
 M_MIN = 0.5 + 2.0**-10

@@ -39,7 +39,7 @@ from gpu import executor as ex
 from gpu import shaders
 from usd_plugin.errors import MinwarpError
 
-SEARCH_MODES = ("occlusion", "direct", "splat")
+SEARCH_MODES = ex.SEARCH_MODES
 #: the largest storage buffer the runtime allocates (llvmpipe's cap on one SSBO)
 MAX_BUFFER_BYTES = 128 * 1024 * 1024
 #: the largest pilot-offset chunk of one flow layer (a buffer of its own; tests lower it)

@@ -139,6 +139,24 @@ def environment_scene(h=12, w=40, n=8):
     return make_ldi(color, depth), flow, plan, x0, x1
 
 
+
+def shadow_slide_scene(h=8, w=32, n=5):
+    """A shadow edge (x = 12) sliding 1 px per 1/8 of light_u over a static lit plane (disk light:
+    elliptical sampling weights): (ldi, flow, plan) with flow layers surface:0 and shadow:0:0."""
+    depth = np.full((1, h, w), 6.0, np.float32)
+    xx = np.broadcast_to(np.arange(w), (h, w))
+    vis = (xx >= 12).astype(np.float32)[None, ..., None]
+    e = np.full((1, h, w, 1, 3), 2.0, np.float32)
+    albedo = np.full((1, h, w, 3), 0.5, np.float32)
+    color = (albedo / np.pi * e[..., 0, :] * vis).astype(np.float32)
+    ldi = make_ldi(color, depth, albedo, e, vis, shading="lit", kinds=("disk",))
+    dom = SampleDomain(("light_u",))
+    off = np.zeros((2, h, w, 3), np.float32)
+    off[1, ..., 0] = 8.0  # the shadow slides; the surface stays
+    flow = linear_flow(dom, np.concatenate([depth, depth]), [off], sources=("surface:0", "shadow:0:0"))
+    return ldi, flow, chain_plan(dom, np.arange(n) / 8.0)
+
+
 TIME = SampleDomain(("time",))
 LENS = SampleDomain(("lens_u", "lens_v"))
 

@@ -16,7 +16,7 @@ from gpu import executor as ex
 from gpu.cpu import CpuExecutor, replay, sample_state, warmup
 from usd_plugin.errors import MinwarpError
 from tests.gpu_builders import (LENS, TIME, chain_plan, environment_scene, linear_flow, make_ldi, make_plan,
-                                rgb_weight_scene, square_scene)
+                                rgb_weight_scene, shadow_slide_scene, square_scene)
 
 # --- builders ------------------------------------------------------------------------------------
 
@@ -329,18 +329,8 @@ def test_progressive_replay_gives_a_valid_image_close_to_the_full_one():
 
 def test_shadow_layer_moves_visibility_over_a_static_surface():
     h, w, n = 8, 32, 5
-    depth = np.full((1, h, w), 6.0, np.float32)
+    ldi, flow, plan = shadow_slide_scene(h, w, n)
     xx = np.broadcast_to(np.arange(w), (h, w))
-    vis = (xx >= 12).astype(np.float32)[None, ..., None]
-    e = np.full((1, h, w, 1, 3), 2.0, np.float32)
-    albedo = np.full((1, h, w, 3), 0.5, np.float32)
-    color = (albedo / np.pi * e[..., 0, :] * vis).astype(np.float32)
-    ldi = make_ldi(color, depth, albedo, e, vis, shading="lit", kinds=("disk",))
-    dom = SampleDomain(("light_u",))
-    off = np.zeros((2, h, w, 3), np.float32)
-    off[1, ..., 0] = 8.0  # the shadow slides 1 px per 1/8 of light_u; the surface stays
-    flow = linear_flow(dom, np.concatenate([depth, depth]), [off], sources=("surface:0", "shadow:0:0"))
-    plan = chain_plan(dom, np.arange(n) / 8.0)
     executor, states = record()
     out = executor.replay(ldi, flow, plan)["beauty"]
     from planner.lights import elliptical_weight

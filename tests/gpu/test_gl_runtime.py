@@ -25,7 +25,7 @@ from gpu.cpu import CpuExecutor
 from gpu.runtime import GlExecutor
 from usd_plugin.errors import MinwarpError
 from tests.gpu_builders import (LENS, TIME, chain_plan, environment_scene, linear_flow, make_ldi, make_plan, pixel_root,
-                                rgb_weight_scene, square_scene)
+                                rgb_weight_scene, shadow_slide_scene, square_scene)
 
 #: fraction of pixels whose NNF entry may differ between GL and CPU (see the module docstring)
 NNF_MISMATCH = 1e-4
@@ -202,19 +202,8 @@ def test_environment_and_holes_match_the_cpu(gl_ctx):
 
 def test_shadow_layers_match_the_cpu(gl_ctx):
     # a shadow sliding over a static surface (disk light: elliptical sampling weights) ...
-    h, w, n = 8, 32, 5
-    depth = np.full((1, h, w), 6.0, np.float32)
-    xx = np.broadcast_to(np.arange(w), (h, w))
-    vis = (xx >= 12).astype(np.float32)[None, ..., None]
-    e = np.full((1, h, w, 1, 3), 2.0, np.float32)
-    albedo = np.full((1, h, w, 3), 0.5, np.float32)
-    color = (albedo / np.pi * e[..., 0, :] * vis).astype(np.float32)
-    ldi = make_ldi(color, depth, albedo, e, vis, shading="lit", kinds=("disk",))
+    compare(gl_ctx, *shadow_slide_scene())
     dom = SampleDomain(("light_u",))
-    off = np.zeros((2, h, w, 3), np.float32)
-    off[1, ..., 0] = 8.0
-    flow = linear_flow(dom, np.concatenate([depth, depth]), [off], sources=("surface:0", "shadow:0:0"))
-    compare(gl_ctx, ldi, flow, chain_plan(dom, np.arange(n) / 8.0))
     # ... and shadow layers of sorted layers (they follow their surface)
     ldi0, inside, bg, fg = square_scene(32, 40, box=(10, 22, 24, 36), seed=7)
     h, w = inside.shape
