@@ -157,6 +157,18 @@ def shadow_slide_scene(h=8, w=32, n=5):
     return ldi, flow, chain_plan(dom, np.arange(n) / 8.0)
 
 
+
+def three_cluster_plan(n=6):
+    """A time chain over 4 x 4 tiles of 16 px (a 64 x 64 image): the top-left 2 x 2 tiles are
+    cluster 0 (updates every step), the third column is skipped (-1), the right column cluster 1
+    (never updates), the bottom-left cluster 2 (updates every other step)."""
+    clusters = np.array([[0, 0, -1, 1], [0, 0, -1, 1], [2, 2, -1, 1], [2, 2, -1, 1]])
+    updates = np.zeros((n, 3), np.uint8)
+    updates[:, 0] = 1
+    updates[::2, 2] = 1
+    return chain_plan(TIME, np.arange(n) / 8.0, tile_size=16, clusters=clusters, updates=updates)
+
+
 TIME = SampleDomain(("time",))
 LENS = SampleDomain(("lens_u", "lens_v"))
 

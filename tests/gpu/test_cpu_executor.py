@@ -16,7 +16,7 @@ from gpu import executor as ex
 from gpu.cpu import CpuExecutor, replay, sample_state, warmup
 from usd_plugin.errors import MinwarpError
 from tests.gpu_builders import (LENS, TIME, chain_plan, environment_scene, linear_flow, make_ldi, make_plan,
-                                rgb_weight_scene, shadow_slide_scene, square_scene)
+                                rgb_weight_scene, shadow_slide_scene, square_scene, three_cluster_plan)
 
 # --- builders ------------------------------------------------------------------------------------
 
@@ -223,11 +223,8 @@ def test_tile_skipping_keeps_root_and_parent_nnfs_and_the_image():
     # 4 x 4 tiles of 16 px: the square moves in the top-left 2 x 2 tiles (cluster 0, updates each
     # step); the right half never moves (-1 and cluster 1, never updating); the bottom-left is
     # static and updates every other step (cluster 2)
-    clusters = np.array([[0, 0, -1, 1], [0, 0, -1, 1], [2, 2, -1, 1], [2, 2, -1, 1]])
-    updates = np.zeros((n, 3), np.uint8)
-    updates[:, 0] = 1
-    updates[::2, 2] = 1
-    plan = chain_plan(TIME, np.arange(n) / 8.0, tile_size=16, clusters=clusters, updates=updates)
+    plan = three_cluster_plan(n)
+    clusters, updates = plan.tile_clusters, plan.cluster_updates
     skipping, states = record()
     stats = {}
     out = skipping.replay(ldi, flow, plan, stats=stats)["beauty"]

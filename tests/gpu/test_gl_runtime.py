@@ -25,7 +25,7 @@ from gpu.cpu import CpuExecutor
 from gpu.runtime import GlExecutor
 from usd_plugin.errors import MinwarpError
 from tests.gpu_builders import (LENS, TIME, chain_plan, environment_scene, linear_flow, make_ldi, make_plan, pixel_root,
-                                rgb_weight_scene, shadow_slide_scene, square_scene)
+                                rgb_weight_scene, shadow_slide_scene, square_scene, three_cluster_plan)
 
 #: fraction of pixels whose NNF entry may differ between GL and CPU (see the module docstring)
 NNF_MISMATCH = 1e-4
@@ -139,11 +139,7 @@ def test_tile_skipping_matches_the_cpu_and_keeps_parent_tiles(gl_ctx):
     off[:, ..., 1] = np.where(np.isfinite(ldi.depth), 3.0, 0.0)  # everything drifts down a little too
     flow = linear_flow(TIME, ldi.depth, [off])
     n = 6
-    clusters = np.array([[0, 0, -1, 1], [0, 0, -1, 1], [2, 2, -1, 1], [2, 2, -1, 1]])
-    updates = np.zeros((n, 3), np.uint8)
-    updates[:, 0] = 1
-    updates[::2, 2] = 1
-    plan = chain_plan(TIME, np.arange(n) / 8.0, tile_size=16, clusters=clusters, updates=updates)
+    plan = three_cluster_plan(n)
     _, _, stats = compare(gl_ctx, ldi, flow, plan)
     want = (4 * (n - 1) + 4 * len(range(2, n, 2))) / (16 * (n - 1))
     assert stats["tile_searched_fraction"] == pytest.approx(want)
