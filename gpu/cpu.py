@@ -59,12 +59,13 @@ from typing import Callable
 
 import numba
 import numpy as np
-from numba import njit, prange
+from numba import prange
 
 from flowschema.flow import FlowModel
 from flowschema.ldi import Ldi
 from flowschema.plan import Plan
 from gpu import executor as ex
+from gpu.jit import njit
 from usd_plugin.errors import MinwarpError
 
 SEARCH_MODES = ex.SEARCH_MODES
@@ -80,7 +81,7 @@ _INF = np.inf
 # entry r = row * W + column indexes them directly (no integer division per candidate).
 
 
-@njit(parallel=True, cache=False)
+@njit(parallel=True)
 def _request_flow(root, weights, coeff, valid, out):
     """out (F, N, 3) float32 = root + sum_k coeff[k] * weights[..., k, :] (float32, k in order);
     the root where the pixel is not valid (sparse back layers cost little)."""
@@ -105,7 +106,7 @@ def _request_flow(root, weights, coeff, valid, out):
                 out[f, i, j] = a
 
 
-@njit(cache=False)
+@njit
 def _difference(flow, f, i, i_f, i_b, has_f, has_b, jump, ux, uy):
     """d f_xy along one axis at flat pixel i: central, or one-sided across a jump or where a
     neighbour (forward i_f, backward i_b) is missing; (ux, uy) for an isolated pixel."""
@@ -128,7 +129,7 @@ def _difference(flow, f, i, i_f, i_b, has_f, has_b, jump, ux, uy):
     return ux, uy
 
 
-@njit(parallel=True, cache=False)
+@njit(parallel=True)
 def _jacobian(flow, valid, jac, cand, h, w, jump, m_min, m_max):
     """jac (F, N, 4) float32 = (df_x/dx, df_x/dy, df_y/dx, df_y/dy); cand (F, N, 4) float32 =
     (q_x, q_y, q_z, m): the flow and magnification (the footprint's bounding half-width, see
@@ -169,7 +170,7 @@ def _jacobian(flow, valid, jac, cand, h, w, jump, m_min, m_max):
             cand[f, i, 3] = m
 
 
-@njit(cache=False)
+@njit
 def _evaluate(cand, f, r, cx, cy, kappa):
     """(accepted, key) of source r of layer f for the output pixel centre (cx, cy)."""
     dx = abs(cx - np.float64(cand[f, r, 0]))
@@ -180,7 +181,7 @@ def _evaluate(cand, f, r, cx, cy, kappa):
     return True, qz + kappa * abs(qz) * math.sqrt(dx * dx + dy * dy)
 
 
-@njit(cache=False)
+@njit
 def _refine(cand, f, u, h, w, cx, cy, kappa, best, best_key):
     """The +-1 refinement of Alg. 2 around source u: the best of (best, best_key) and u's 3x3."""
     uy = u // w
@@ -201,7 +202,7 @@ def _refine(cand, f, u, h, w, cx, cy, kappa, best, best_key):
     return best, best_key
 
 
-@njit(parallel=True, cache=False)
+@njit(parallel=True)
 def _search(cand, parent, parent_depth, out, out_depth, active, h, w, tile, radius, mode, kappa):
     """One minimal warp of every flow layer: out / out_depth (F, N) from parent (see module)."""
     n_f = cand.shape[0]
@@ -267,7 +268,7 @@ def _search(cand, parent, parent_depth, out, out_depth, active, h, w, tile, radi
                     out_depth[f, i] = np.float32(np.inf)
 
 
-@njit(parallel=True, cache=False)
+@njit(parallel=True)
 def _splat(cand, out, out_depth, h, w):
     """Point splatting (search mode ``splat``, paper §6.2 "point"): per flow layer every valid
     source goes to the output pixel containing its q, nearest depth wins, ties to the smaller
@@ -295,7 +296,7 @@ def _splat(cand, out, out_depth, h, w):
                 out[f, t] = r
 
 
-@njit(cache=False, inline="always")
+@njit(inline="always")
 def _texel_weight(ty, tx, wt, depth, coverage, k, z0, tol, h, w):
     if wt <= 0.0 or ty < 0 or ty >= h or tx < 0 or tx >= w or not coverage[k, ty * w + tx]:
         return 0.0
@@ -304,7 +305,7 @@ def _texel_weight(ty, tx, wt, depth, coverage, k, z0, tol, h, w):
     return wt
 
 
-@njit(cache=False, inline="always")
+@njit(inline="always")
 def _subpixel(flow, jac, f, r, h, w, cx, cy, depth, coverage, k, ztol, subpixel):
     """2x2 bilinear fetch at the refined source of r (flow layer f, texels of LDI layer k):
     (flat index of the top-left texel, w00, w01, w10, w11), renormalised; see the module."""
@@ -341,7 +342,7 @@ def _subpixel(flow, jac, f, r, h, w, cx, cy, depth, coverage, k, ztol, subpixel)
     return y0 * w + x0, w00 / total, w01 / total, w10 / total, w11 / total
 
 
-@njit(cache=False, inline="always")
+@njit(inline="always")
 def _fetch3(arr, k, base, w, w00, w01, w10, w11):
     """Bilinear fetch of arr[k, texel, 0:3] over the 2x2 at flat index base (zero weights skipped)."""
     c0 = 0.0
@@ -366,7 +367,7 @@ def _fetch3(arr, k, base, w, w00, w01, w10, w11):
     return c0, c1, c2
 
 
-@njit(cache=False)
+@njit
 def _fetch_light(irr, vis, k, li, base, w, w00, w01, w10, w11):
     """Bilinear fetch of light li's irradiance (3) and visibility at the 2x2 at base."""
     e0 = 0.0
@@ -385,7 +386,7 @@ def _fetch_light(irr, vis, k, li, base, w, w00, w01, w10, w11):
     return e0, e1, e2, v
 
 
-@njit(cache=False)
+@njit
 def _fetch_vis(vis, k, li, base, w, w00, w01, w10, w11):
     v = 0.0
     if w00 != 0.0:
@@ -399,7 +400,7 @@ def _fetch_vis(vis, k, li, base, w, w00, w01, w10, w11):
     return v
 
 
-@njit(parallel=True, cache=False)
+@njit(parallel=True)
 def _shade(flow, jac, nnf, h, w, n_surface, shadow_index, color, albedo, irr, vis, depth, coverage,
            light_w, lit, subpixel, kappa, ztol, escapes, out_rgb, out_defined, out_covered, out_layer, out_src):
     """Per pixel: the surface layer the candidate order picks, and its radiance (see module);
@@ -463,7 +464,7 @@ def _shade(flow, jac, nnf, h, w, n_surface, shadow_index, color, albedo, irr, vi
             out_rgb[i, 2] = c2
 
 
-@njit(parallel=True, cache=False)
+@njit(parallel=True)
 def _accumulate(rgb, defined, covered, h, w, outputs, weights, acc_rgb, acc_w, acc_cov):
     """acc_rgb[o] += a * rgb, acc_w[o] += a over defined pixels, acc_cov[o] += mean(a) over
     covered ones, for every (o, a) of the row."""

@@ -42,13 +42,14 @@ import time
 
 import numba
 import numpy as np
-from numba import njit, prange
+from numba import prange
 
 from flowschema.flow import FlowModel
 from flowschema.ldi import Ldi
 from flowschema.plan import Plan
 from gpu import executor as ex
 from gpu.cpu import _accumulate, _request_flow
+from gpu.jit import njit
 from usd_plugin.errors import MinwarpError
 
 #: relative warped-depth spread of a triangle's corners above which it spans a depth edge
@@ -110,12 +111,12 @@ class SurfaceLayers:
 # --- kernels -------------------------------------------------------------------------------------
 
 
-@njit(cache=False)
+@njit
 def _band(b, n_bands, h):
     return (b * h) // n_bands, ((b + 1) * h) // n_bands
 
 
-@njit(parallel=True, cache=False)
+@njit(parallel=True)
 def _splat_points(q, color, mask, h, w, n_bands, fill, zbuf, rgb):
     """Point splatting: every texel with ``mask`` goes to the output pixel containing its warped
     position q (N, 3) (the nearest pixel centre); nearest depth wins (strict, first drawn).
@@ -145,7 +146,7 @@ def _splat_points(q, color, mask, h, w, n_bands, fill, zbuf, rgb):
             rgb[o, 2] = color[i, 2]
 
 
-@njit(cache=False)
+@njit
 def _cell_triangles(q, valid, i00, i10, i01, i11, depth_edge, max_edge):
     """Triangle bits (TRI_*) kept for the 1-texel cell with corner texels i00..i11 (see module)."""
     v00, v10, v01, v11 = valid[i00], valid[i10], valid[i01], valid[i11]
@@ -168,14 +169,14 @@ def _cell_triangles(q, valid, i00, i10, i01, i11, depth_edge, max_edge):
     return 1 if _tri_ok(q, i00, i10, i11, 1.0, 1.0, 1.4142135623730951, depth_edge, max_edge) else 0
 
 
-@njit(cache=False, inline="always")
+@njit(inline="always")
 def _edge_len(q, a, b):
     dx = np.float64(q[a, 0]) - np.float64(q[b, 0])
     dy = np.float64(q[a, 1]) - np.float64(q[b, 1])
     return math.sqrt(dx * dx + dy * dy)
 
 
-@njit(cache=False)
+@njit
 def _tri_ok(q, a, b, c, l_ab, l_bc, l_ca, depth_edge, max_edge):
     """Depth-edge rule of one triangle (texels a, b, c; root edge lengths l_ab, l_bc, l_ca px)."""
     e_ab, e_bc, e_ca = _edge_len(q, a, b), _edge_len(q, b, c), _edge_len(q, c, a)
@@ -187,7 +188,7 @@ def _tri_ok(q, a, b, c, l_ab, l_bc, l_ca, depth_edge, max_edge):
     return max(e_ab - l_ab, e_bc - l_bc, e_ca - l_ca) <= EDGE_STRETCH
 
 
-@njit(cache=False)
+@njit
 def _bilinear(color, valid, root_z, u, v, z_ref, depth_edge, h, w, fallback):
     """Bilinear fetch of color (N, 3) at root texel coordinates (u, v) (texel index units),
     over valid texels within ``depth_edge`` (relative) of z_ref; ``fallback`` texel if none."""
@@ -224,7 +225,7 @@ def _bilinear(color, valid, root_z, u, v, z_ref, depth_edge, h, w, fallback):
     return c0 / total, c1 / total, c2 / total
 
 
-@njit(cache=False)
+@njit
 def _triangle(q, color, valid, root_z, a, b, c, w, h, y0, y1, mode, depth_edge, zbuf, rgb):
     """Rasterise triangle (texels a, b, c) into output rows [y0, y1) with the z-test."""
     ax, ay = np.float64(q[a, 0]), np.float64(q[a, 1])
@@ -276,7 +277,7 @@ def _triangle(q, color, valid, root_z, a, b, c, w, h, y0, y1, mode, depth_edge, 
                 rgb[o, 2] = r2
 
 
-@njit(parallel=True, cache=False)
+@njit(parallel=True)
 def _raster_leaves(q, color, valid, root_z, leaves, counts, cap, h, w, n_bands, mode, depth_edge, zbuf, rgb):
     """Draw leaves (R * cap, 4) int32 rows (x0, y0, size, triangle bits), counts[r] used in
     group r, into zbuf (N,) float64 / rgb (N, 3) float32; one band of output rows per job."""
@@ -311,7 +312,7 @@ def _raster_leaves(q, color, valid, root_z, leaves, counts, cap, h, w, n_bands, 
                     _triangle(q, color, valid, root_z, i00, i10, i01, w, h, y0, y1, mode, depth_edge, zbuf, rgb)
 
 
-@njit(cache=False)
+@njit
 def _count_triangles(leaves, counts, cap):
     n_tri = 0
     for g in range(counts.shape[0]):

@@ -14,12 +14,13 @@ Warps the shaded LDI colour; moving shadows are not re-shaded.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
 
 from gpu.competitors import forward as fw
+from gpu.jit import njit
 
 
-@njit(parallel=True, cache=False)
+@njit(parallel=True)
 def _grid_leaves(q, valid, h, w, depth_edge, max_edge, leaves):
     """leaves ((H-1) * (W-1), 4) int32: (x, y, 1, triangle bits) of every one-texel cell."""
     for y in prange(h - 1):

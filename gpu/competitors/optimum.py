@@ -19,16 +19,17 @@ import math
 import time
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
 
 from flowschema.flow import FlowModel
 from flowschema.ldi import Ldi
 from flowschema.plan import Plan
 from gpu import executor as ex
 from gpu.cpu import _accumulate, _request_flow, _shade
+from gpu.jit import njit
 
 
-@njit(parallel=True, cache=False)
+@njit(parallel=True)
 def _lookup(flow, valid, h, w, out_nnf):
     """out_nnf (F, N) int32: the source ``round(2 x - f(x))`` of each flow layer, -1 where x's own
     pixel is invalid on the layer or the source falls outside the image or is invalid."""

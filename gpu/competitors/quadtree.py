@@ -20,16 +20,17 @@ Warps the shaded LDI colour; moving shadows are not re-shaded.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
 
 from gpu.competitors import forward as fw
+from gpu.jit import njit
 
 #: default root cell size (texels) and largest deviation from the bilinear cell map (pixels)
 ROOT_SIZE = 16
 MAX_DEVIATION = 0.5
 
 
-@njit(cache=False)
+@njit
 def _smooth(q, valid, x, y, s, w, max_dev, depth_edge):
     """True when cell (x, y, s) is smooth (see the module docstring)."""
     i00 = y * w + x
@@ -63,7 +64,7 @@ def _smooth(q, valid, x, y, s, w, max_dev, depth_edge):
     return True
 
 
-@njit(parallel=True, cache=False)
+@njit(parallel=True)
 def _quadtree_leaves(q, valid, h, w, size, levels, max_dev, depth_edge, max_edge, leaves, counts):
     """Leaves (n_roots * size^2, 4) int32 (x, y, s, triangle bits) of every root cell (row-major
     over (ceil((W-1)/size), ceil((H-1)/size)) root cells), counts (n_roots,) per root cell."""
