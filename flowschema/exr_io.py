@@ -2,20 +2,20 @@
 
 Each part has a name and a dict of 2-D channels ``(H, W)`` whose NumPy dtype sets the EXR
 pixel type (float32 → FLOAT, float16 → HALF, uint32 → UINT). Header values that are not EXR
-standard attributes are stored as strings (JSON for structured metadata). Files are written to
-a temporary name beside the target and renamed into place, so a reader never sees half a file.
+standard attributes are stored as strings (JSON for structured metadata). :func:`write_parts`
+writes atomically (:mod:`flowschema.atomic`), so a reader never sees half a file;
+:func:`encode_parts` writes in place, for callers that commit several files together.
 """
 
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import OpenEXR
 
+from flowschema.atomic import write_atomically
 from usd_plugin.errors import MinwarpError
 
 COMPRESSION = {"zip": OpenEXR.ZIP_COMPRESSION, "none": OpenEXR.NO_COMPRESSION, "piz": OpenEXR.PIZ_COMPRESSION}
@@ -24,7 +24,11 @@ _DTYPES = (np.float32, np.float16, np.uint32)
 
 def write_parts(path, parts: list[tuple[str, dict[str, np.ndarray]]], metadata: dict, compression="zip") -> Path:
     """Write parts ``[(name, {channel: (H, W) array})]`` with ``metadata`` (JSON) in every header."""
-    path = Path(path)
+    return write_atomically(path, lambda tmp: encode_parts(tmp, parts, metadata, compression))
+
+
+def encode_parts(path, parts: list[tuple[str, dict[str, np.ndarray]]], metadata: dict, compression="zip") -> None:
+    """:func:`write_parts`'s file, written in place at ``path``; MinwarpError when OpenEXR fails."""
     meta = json.dumps(metadata, sort_keys=True)
     exr_parts = []
     for name, channels in parts:
@@ -40,8 +44,10 @@ def write_parts(path, parts: list[tuple[str, dict[str, np.ndarray]]], metadata: 
                 raise TypeError(f"channel {cname}: dtype {arr.dtype} is not float32/float16/uint32")
             chans[cname] = arr
         exr_parts.append(OpenEXR.Part(header, chans, name))
-    atomic_write(path, lambda tmp: OpenEXR.File(exr_parts).write(str(tmp)))
-    return path
+    try:
+        OpenEXR.File(exr_parts).write(str(path))
+    except (RuntimeError, OSError) as err:  # OpenEXR raises RuntimeError on a full disk
+        raise MinwarpError(f"{path}: OpenEXR could not write the file ({' '.join(str(err).split())})") from None
 
 
 def read_parts(path) -> tuple[list[tuple[str, dict[str, np.ndarray]]], dict]:
@@ -58,21 +64,3 @@ def read_parts(path) -> tuple[list[tuple[str, dict[str, np.ndarray]]], dict]:
     if raw is None:
         raise MinwarpError(f"{path}: no 'minwarp:metadata' attribute: not written by minwarp")
     return parts, json.loads(raw)
-
-
-def atomic_write(path: Path, write) -> None:
-    """Call ``write(tmp_path)`` then rename the temporary file onto ``path``; clean up on failure."""
-    path = Path(path)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix="." + path.stem + ".tmp-", suffix=path.suffix, dir=path.parent)
-    except OSError as err:
-        raise MinwarpError(f"{path}: cannot write here ({err.strerror or err})") from None
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise

@@ -4,7 +4,9 @@ RGBA is premultiplied: RGB is the pixel's average radiance over all its samples 
 as black), A the fraction of samples that hit a surface (coverage), which is what a compositor
 needs to merge the render over a plate. The EXR carries ``oiio:ColorSpace = lin_rec709_scene``
 (the colour-interop attribute); the PNG is sRGB-encoded, clamped to [0, 1].
-Both are written to a temporary name and renamed into place.
+``write_exr`` / ``write_png`` write one file atomically (:mod:`flowschema.atomic`); the
+``encode_*`` functions write straight to the path they are given, for callers that commit several
+files at once.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 
-from flowschema.exr_io import atomic_write
+from flowschema.atomic import write_atomically
 from usd_plugin.errors import MinwarpError
 
 LINEAR_COLORSPACE = "lin_rec709_scene"
@@ -33,7 +35,17 @@ def srgb_decode(encoded: np.ndarray) -> np.ndarray:
 
 
 def write_exr(path, rgba: np.ndarray, metadata: dict[str, str] | None = None) -> Path:
-    """Write (H, W, 4) float RGBA as a float32 ZIP EXR tagged scene-linear Rec.709."""
+    """Write (H, W, 4) float RGBA as a float32 ZIP EXR tagged scene-linear Rec.709, atomically."""
+    return write_atomically(path, lambda tmp: encode_exr(tmp, rgba, metadata))
+
+
+def write_png(path, rgba: np.ndarray) -> Path:
+    """sRGB 8-bit PNG preview of linear premultiplied RGBA, composited over black, atomically."""
+    return write_atomically(path, lambda tmp: encode_png(tmp, rgba))
+
+
+def encode_exr(path, rgba: np.ndarray, metadata: dict[str, str] | None = None) -> None:
+    """:func:`write_exr`'s file, written in place at ``path`` (no temporary, no rename)."""
     rgba = np.ascontiguousarray(rgba, np.float32)
     h, w, c = rgba.shape
     spec = oiio.ImageSpec(w, h, c, oiio.FLOAT)
@@ -44,20 +56,44 @@ def write_exr(path, rgba: np.ndarray, metadata: dict[str, str] | None = None) ->
     spec.attribute("oiio:ColorSpace", LINEAR_COLORSPACE)
     for k, v in (metadata or {}).items():
         spec.attribute(k, str(v))
-    _write(Path(path), spec, rgba)
-    return Path(path)
+    write_images(Path(path), [spec], [rgba])
 
 
-def write_png(path, rgba: np.ndarray) -> Path:
-    """sRGB 8-bit PNG preview of linear premultiplied RGBA, composited over black."""
+def encode_png(path, rgba: np.ndarray, attributes: dict[str, str] | None = None) -> None:
+    """:func:`write_png`'s file (with extra string ``attributes``), written in place at ``path``."""
     rgba = np.asarray(rgba, np.float64)
-    rgb = srgb_encode(rgba[..., :3])
-    out = np.round(rgb * 255.0).astype(np.uint8)
+    out = np.round(srgb_encode(rgba[..., :3]) * 255.0).astype(np.uint8)
     h, w = out.shape[:2]
     spec = oiio.ImageSpec(w, h, 3, oiio.UINT8)
     spec.attribute("oiio:ColorSpace", "srgb_rec709_scene")
-    _write(Path(path), spec, out)
-    return Path(path)
+    for k, v in (attributes or {}).items():
+        spec.attribute(k, v)
+    write_images(Path(path), [spec], [out])
+
+
+def write_images(path: Path, specs: list, pixels: list[np.ndarray]) -> None:
+    """Write subimages ``specs[i]`` / ``pixels[i]`` to ``path`` with OpenImageIO, in place.
+
+    Every OpenImageIO result is checked, ``close()`` included: on a full disk the last buffered
+    bytes only fail there. MinwarpError (one line) on any failure.
+    """
+    out = oiio.ImageOutput.create(str(path))
+    if out is None:
+        raise MinwarpError(f"{path}: cannot write image ({oiio.geterror()})")
+    ok = True
+    try:
+        for k, (spec, px) in enumerate(zip(specs, pixels)):
+            if k == 0:
+                ok = out.open(str(path), specs) if len(specs) > 1 else out.open(str(path), spec)
+            else:
+                ok = out.open(str(path), spec, "AppendSubimage")
+            ok = ok and out.write_image(px)
+            if not ok:
+                break
+    finally:
+        closed = out.close()
+    if not (ok and closed):
+        raise MinwarpError(f"{path}: OpenImageIO failed ({out.geterror() or oiio.geterror() or 'no reason given'})")
 
 
 def read_rgba(path) -> np.ndarray:
@@ -80,16 +116,3 @@ def read_rgba(path) -> np.ndarray:
 def preview_path(path) -> Path:
     """The PNG preview written beside an EXR: ``name.exr`` → ``name.png``."""
     return Path(path).with_suffix(".png")
-
-
-def _write(path: Path, spec: oiio.ImageSpec, pixels: np.ndarray) -> None:
-    def write(tmp: Path) -> None:
-        out = oiio.ImageOutput.create(str(tmp))
-        if out is None or not out.open(str(tmp), spec):
-            raise MinwarpError(f"{path}: cannot write image ({oiio.geterror()})")
-        ok = out.write_image(pixels)
-        out.close()
-        if not ok:
-            raise MinwarpError(f"{path}: cannot write image ({out.geterror()})")
-
-    atomic_write(path, write)

@@ -109,8 +109,14 @@ class Ldi:
 
     def write_exr(self, path) -> Path:
         """Write the multi-part EXR described in the module docstring (atomically)."""
-        parts = [(f"layer{k}", self._layer_channels(k)) for k in range(self.layer_count)]
-        return exr_io.write_parts(path, parts, self.metadata())
+        return exr_io.write_parts(path, self._parts(), self.metadata())
+
+    def encode_exr(self, path) -> None:
+        """:meth:`write_exr`'s file written in place (for a caller committing several files)."""
+        exr_io.encode_parts(path, self._parts(), self.metadata())
+
+    def _parts(self) -> list[tuple[str, dict[str, np.ndarray]]]:
+        return [(f"layer{k}", self._layer_channels(k)) for k in range(self.layer_count)]
 
     def _layer_channels(self, k: int) -> dict[str, np.ndarray]:
         f = lambda a: np.ascontiguousarray(a, np.float32)  # noqa: E731

@@ -49,12 +49,11 @@ import json
 import math
 import os
 import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from flowschema import exr_io
+from flowschema import atomic, exr_io
 from flowschema.domain import SampleDomain
 from flowschema.flow import FlowModel
 from flowschema.ldi import Ldi
@@ -115,8 +114,8 @@ def write_flow(path, ldi: Ldi, flow: FlowModel, scene_path, precision: str = "ha
         timings = json.dumps(plan.planning_seconds, sort_keys=True, indent=1)
         writers.append((timings_path(path).name, lambda tmp: tmp.write_text(timings)))
     _commit(out_dir, writers + [
-        (ldi_name, ldi_rel.write_exr),
-        (flow_name, lambda tmp: exr_io.write_parts(tmp, _flow_parts(flow, weights), flow_meta)),
+        (ldi_name, ldi_rel.encode_exr),
+        (flow_name, lambda tmp: exr_io.encode_parts(tmp, _flow_parts(flow, weights), flow_meta)),
         (path.name, lambda tmp: _export(
             _stage(ldi, flow, scene_rel, precision, (ldi_name, flow_name), plan_values(plan) if plan else None), tmp)),
     ])
@@ -171,8 +170,12 @@ def _flow_parts(flow: FlowModel, weights: np.ndarray) -> list:
 
 
 def _export(stage, tmp: Path) -> None:
-    if not stage.GetRootLayer().Export(str(tmp)):
-        raise MinwarpError(f"{tmp}: USD could not write the layer")
+    try:
+        ok = stage.GetRootLayer().Export(str(tmp))
+    except RuntimeError as err:  # pxr.Tf.ErrorException, e.g. on a full disk
+        raise MinwarpError(f"USD could not write the layer ({' '.join(str(err).split())})") from None
+    if not ok:
+        raise MinwarpError("USD could not write the layer")
 
 
 def _stage(ldi: Ldi, flow: FlowModel, scene_rel: str, precision: str, side_cars, plan_values=None):
@@ -248,22 +251,8 @@ def _author(prim, values: dict, defaults: tuple[str, ...] = ()) -> None:
 
 
 def _commit(out_dir: Path, writers: list) -> None:
-    """Write each ``(name, write(tmp_path))`` to a temporary file in ``out_dir``, then rename all."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    temps = []
-    try:
-        for name, write in writers:
-            stem, suffix = os.path.splitext(name)
-            fd, tmp = tempfile.mkstemp(prefix=f".{stem}.tmp-", suffix=suffix, dir=out_dir)
-            os.close(fd)
-            temps.append((tmp, out_dir / name))
-            write(Path(tmp))
-        for tmp, final in temps:
-            os.replace(tmp, final)
-    finally:
-        for tmp, _ in temps:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+    """Write each ``(name, write(tmp_path))`` in ``out_dir`` together (:func:`flowschema.atomic.commit`)."""
+    atomic.commit([(out_dir / name, write) for name, write in writers])
 
 
 def _forget_cached(path: Path) -> None:
@@ -277,8 +266,7 @@ def _forget_cached(path: Path) -> None:
 
 def _write_usdz(path: Path, ldi, flow, scene: Path, precision, plan=None) -> Path:
     """write_flow into a temporary directory beside ``path``, then pack it into ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    work = Path(tempfile.mkdtemp(prefix=f".{path.stem}.tmp-", dir=path.parent))
+    work = atomic.temp_folder(path)
     try:
         layer = work / (path.stem + ".usdc")
         write_flow(layer, ldi, flow, scene, precision, plan=plan)
@@ -298,7 +286,6 @@ def package_usdz(layer_path, usdz_path=None) -> Path:
     info(layer_path)  # a clear error for a non-plan layer
 
     def pack(tmp: Path) -> None:
-        tmp.unlink()  # UsdUtils refuses to overwrite
         if not UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(layer_path)), str(tmp)):
             raise MinwarpError(f"{usdz_path}: UsdUtils.CreateNewUsdzPackage failed for {layer_path}")
 

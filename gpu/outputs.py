@@ -49,13 +49,12 @@ Pixels and metadata
     straight input, ``srgb(rgb)`` for premultiplied, 8-bit, clamped.
 
 Atomicity
-    Every file is first written under a hidden temporary name beside its target (through
-    :func:`flowschema.images.write_exr` / ``write_png`` / :func:`flowschema.exr_io.atomic_write`)
-    and only when all of them exist are they renamed into place. An exception before that
-    removes the temporary files (existing outputs stay untouched); one during the renames
-    removes the files this call already put in place. Bad input (a missing image, a wrong
-    shape, an unusable path) raises :class:`~usd_plugin.errors.MinwarpError` before anything is
-    written.
+    All files of one call are committed together by :func:`flowschema.atomic.commit`: each is
+    written under a hidden temporary name beside its target, checked (non-empty, synced: a full
+    disk is an error, never a "wrote"), and only when all of them are complete are they renamed
+    into place. Any failure removes the temporaries and keeps the existing outputs untouched,
+    with one line naming the file and the reason. Bad input (a missing image, a wrong shape, an
+    unusable path) raises :class:`~usd_plugin.errors.MinwarpError` before anything is written.
 """
 
 from __future__ import annotations
@@ -63,15 +62,14 @@ from __future__ import annotations
 import json
 import os
 import re
-import secrets
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import OpenImageIO as oiio
 
-from flowschema.exr_io import atomic_write
-from flowschema.images import LINEAR_COLORSPACE, preview_path, srgb_encode, write_exr, write_png
+from flowschema import atomic
+from flowschema.images import LINEAR_COLORSPACE, encode_exr, encode_png, preview_path, write_images
 from flowschema.plan import OutputSpec
 from usd_plugin.errors import MinwarpError
 
@@ -117,19 +115,19 @@ def write_outputs(path, images: dict[str, np.ndarray], outputs: tuple[OutputSpec
         if kind == "single":
             for spec in specs:
                 q = spec.name if len(specs) > 1 else None
-                exr = names.file(q, frame, ".exr")
+                exr = names.file(q, frame, target.suffix)
                 jobs.append((exr, _exr_job(pixels[spec.name], header(spec))))
                 jobs.append((preview_path(exr), _png_job(_over_black(pixels[spec.name], premultiplied))))
         elif kind == "stereo":
             views = specs
-            exr = names.file("stereo" if has_single else None, frame, ".exr")
+            exr = names.file("stereo" if has_single else None, frame, target.suffix)
             jobs.append((exr, _multiview_job([(v, pixels[s.name], header(s)) for v, s in views])))
             sbs = np.concatenate([_over_black(pixels[s.name], premultiplied) for _, s in views], axis=1)
             jobs.append((preview_path(exr), _png_job(sbs)))
         else:  # lightfield
             (n, m), cells = specs
             for (i, j), spec in sorted(cells.items(), key=lambda c: (c[0][1], c[0][0])):
-                exr = names.file(f"view_{i}_{j}", frame, ".exr")
+                exr = names.file(f"view_{i}_{j}", frame, target.suffix)
                 jobs.append((exr, _exr_job(pixels[spec.name], header(spec))))
             quilt = quilt_image({ij: _over_black(pixels[s.name], premultiplied) for ij, s in cells.items()}, n, m)
             jobs.append((names.file("quilt", frame, ".png"),
@@ -138,7 +136,7 @@ def write_outputs(path, images: dict[str, np.ndarray], outputs: tuple[OutputSpec
     finals = [p for p, _ in jobs]
     if len(set(finals)) != len(finals):
         raise MinwarpError(f"{target}: outputs {', '.join(o.name for o in outputs)} map to the same file")
-    return _commit(jobs)
+    return atomic.commit(jobs)
 
 
 def quilt_image(tiles: dict[tuple[int, int], np.ndarray], n: int, m: int) -> np.ndarray:
@@ -338,22 +336,11 @@ def _over_black(rgba: np.ndarray, premultiplied: bool) -> np.ndarray:
 
 
 def _exr_job(rgba: np.ndarray, header: dict[str, str]):
-    return lambda tmp: write_exr(tmp, rgba, header)
+    return lambda tmp: encode_exr(tmp, rgba, header)
 
 
 def _png_job(rgba: np.ndarray, attrs: dict[str, str] | None = None):
-    if not attrs:
-        return lambda tmp: write_png(tmp, rgba)
-
-    def write(tmp: Path) -> None:
-        px = np.round(srgb_encode(np.asarray(rgba, np.float64)[..., :3]) * 255.0).astype(np.uint8)
-        spec = oiio.ImageSpec(px.shape[1], px.shape[0], 3, oiio.UINT8)
-        spec.attribute("oiio:ColorSpace", "srgb_rec709_scene")
-        for k, v in attrs.items():
-            spec.attribute(k, v)
-        _oiio_write(tmp, [spec], [px])
-
-    return write
+    return lambda tmp: encode_png(tmp, rgba, attrs)
 
 
 def _multiview_job(views: list[tuple[str, np.ndarray, dict[str, str]]]):
@@ -373,61 +360,6 @@ def _multiview_job(views: list[tuple[str, np.ndarray, dict[str, str]]]):
             for k, v in header.items():
                 spec.attribute(k, str(v))
             specs.append(spec)
-        _oiio_write(tmp, specs, [np.ascontiguousarray(v[1], np.float32) for v in views])
+        write_images(tmp, specs, [np.ascontiguousarray(v[1], np.float32) for v in views])
 
     return write
-
-
-def _oiio_write(path: Path, specs: list, pixels: list[np.ndarray]) -> None:
-    def write(tmp: Path) -> None:
-        out = oiio.ImageOutput.create(str(tmp))
-        if out is None:
-            raise MinwarpError(f"{path}: cannot write image ({oiio.geterror()})")
-        try:
-            for k, (spec, px) in enumerate(zip(specs, pixels)):
-                ok = out.open(str(tmp), specs) if k == 0 and len(specs) > 1 else (
-                    out.open(str(tmp), spec) if k == 0 else out.open(str(tmp), spec, "AppendSubimage"))
-                if not ok or not out.write_image(px):
-                    raise MinwarpError(f"{path}: cannot write image ({out.geterror()})")
-        finally:
-            out.close()
-
-    atomic_write(path, write)
-
-
-def _temp_name(final: Path, token: str) -> Path:
-    return final.with_name(f".{final.name}.part-{token}{final.suffix}")
-
-
-def _commit(jobs: list[tuple[Path, object]]) -> list[Path]:
-    """Write every job to a temporary name, then rename them all; all or nothing."""
-    token = secrets.token_hex(4)
-    staged: list[tuple[Path, Path]] = []
-    placed: list[Path] = []
-    try:
-        for final, write in jobs:
-            tmp = _temp_name(final, token)
-            staged.append((tmp, final))
-            write(tmp)
-        for tmp, final in staged:
-            if final.is_dir():
-                raise MinwarpError(f"{final}: is a folder")
-            os.replace(tmp, final)
-            placed.append(final)
-    except BaseException as err:
-        for p in placed:
-            _unlink(p)
-        for tmp, _ in staged:
-            _unlink(tmp)
-        if isinstance(err, OSError):
-            raise MinwarpError(f"{getattr(err, 'filename', None) or jobs[0][0]}: cannot write output "
-                               f"({err.strerror or err})") from None
-        raise
-    return placed
-
-
-def _unlink(p: Path) -> None:
-    try:
-        os.unlink(p)
-    except OSError:
-        pass

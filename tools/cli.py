@@ -1,7 +1,9 @@
 """The ``minwarp`` command: one function per verb.
 
 Exit codes: 0 success; 1 internal error (a bug: the traceback is shown); 2 a user error (bad
-file, prim, attribute or flag: one line ``minwarp: ...`` on stderr, no output file left).
+file, prim, attribute or flag) or the environment's (a full disk, a read-only folder, too little
+memory): one line ``minwarp: ...`` on stderr, no output file left; 130 interrupted; 141 the
+reader of standard output went away (``minwarp info plan.usdc | head -1``).
 """
 
 from __future__ import annotations
@@ -28,6 +30,30 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("minwarp: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        _drop_stdout()
+        return EXIT_BROKEN_PIPE
+    except OSError as err:  # the environment's fault (permissions, a full disk, a vanished folder)
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"minwarp: {where}{err.strerror or err}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    except MemoryError:
+        print("minwarp: out of memory: lower --res, --layers or --pilots, or free memory", file=sys.stderr)
+        return EXIT_USER_ERROR
+
+
+EXIT_BROKEN_PIPE = 141
+
+
+def _drop_stdout() -> None:
+    """Point stdout at /dev/null so that the interpreter's final flush does not fail again."""
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
 
 
 # -- verbs ---------------------------------------------------------------------------------------

@@ -330,13 +330,13 @@ def test_failed_write_leaves_nothing_and_keeps_old_files(tmp_path, monkeypatch):
     before = {n: (path.parent / n).read_bytes() for n in os.listdir(path.parent)}
 
     def broken(*args, **kwargs):
-        raise OSError("disk full")
+        raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(exr_io, "write_parts", broken)
-    with pytest.raises(OSError, match="disk full"):
+    monkeypatch.setattr(exr_io, "encode_parts", broken)
+    with pytest.raises(MinwarpError, match="No space left on device"):
         usd_io.write_flow(path, make_ldi(seed=5), make_flow(seed=6), tmp_path / "shot.usda")
     assert {n: (path.parent / n).read_bytes() for n in os.listdir(path.parent)} == before
-    with pytest.raises(OSError):
+    with pytest.raises(MinwarpError):
         usd_io.write_flow(tmp_path / "new/flow.usdc", make_ldi(), make_flow(), tmp_path / "shot.usda")
     assert os.listdir(tmp_path / "new") == []
 

@@ -248,7 +248,7 @@ def test_failure_mid_way_leaves_no_files(tmp_path, monkeypatch):
     specs = tuple(lf_specs(2, 2))
     imgs = {s.name: rgba(70 + k) for k, s in enumerate(specs)}
     calls = []
-    real = go.write_exr
+    real = go.encode_exr
 
     def flaky(path, rgba_, metadata=None):
         calls.append(path)
@@ -256,7 +256,7 @@ def test_failure_mid_way_leaves_no_files(tmp_path, monkeypatch):
             raise OSError(28, "No space left on device", str(path))
         return real(path, rgba_, metadata)
 
-    monkeypatch.setattr(go, "write_exr", flaky)
+    monkeypatch.setattr(go, "encode_exr", flaky)
     with pytest.raises(MinwarpError, match="No space left"):
         go.write_outputs(tmp_path / "lf.exr", imgs, specs)
     assert len(calls) == 3
@@ -278,10 +278,10 @@ def test_existing_outputs_untouched_on_failure(tmp_path, monkeypatch):
     go.write_outputs(tmp_path / "o.exr", {"beauty": img}, (OutputSpec("beauty", "single"),))
     old = (tmp_path / "o.exr").read_bytes()
 
-    def boom(path, rgba_):
+    def boom(path, rgba_, attributes=None):
         raise RuntimeError("preview failed")
 
-    monkeypatch.setattr(go, "write_png", boom)
+    monkeypatch.setattr(go, "encode_png", boom)
     with pytest.raises(RuntimeError):
         go.write_outputs(tmp_path / "o.exr", {"beauty": rgba(91)}, (OutputSpec("beauty", "single"),))
     assert files_in(tmp_path) == ["o.exr", "o.png"]
