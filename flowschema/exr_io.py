@@ -9,7 +9,12 @@ writes atomically (:mod:`flowschema.atomic`), so a reader never sees half a file
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
+import os
+import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -51,16 +56,65 @@ def encode_parts(path, parts: list[tuple[str, dict[str, np.ndarray]]], metadata:
 
 
 def read_parts(path) -> tuple[list[tuple[str, dict[str, np.ndarray]]], dict]:
-    """Inverse of :func:`write_parts`: (parts, metadata). MinwarpError for a missing / bad file."""
+    """Inverse of :func:`write_parts`: (parts, metadata). MinwarpError for a missing / bad file.
+
+    OpenEXR's Python binding reads a truncated or corrupt file "successfully", printing
+    ``Warning: Exception raised reading pixel data`` and the library's own error lines instead
+    of raising. Those lines are captured here: any of them makes the file unreadable, with the
+    first one in the message and nothing on the terminal.
+    """
     path = Path(path)
+    if path.is_dir():
+        raise MinwarpError(f"{path}: is a folder, not an OpenEXR file")
     if not path.is_file():
         raise MinwarpError(f"{path}: no such file")
-    try:
-        f = OpenEXR.File(str(path), separate_channels=True)
-        parts = [(p.name(), {k: np.array(c.pixels) for k, c in p.channels.items()}) for p in f.parts]
-        raw = f.parts[0].header.get("minwarp:metadata")
-    except Exception as err:  # OpenEXR raises plain RuntimeError / IOError
-        raise MinwarpError(f"{path}: not a readable OpenEXR file ({err})") from None
+    with _captured_output() as said:
+        try:
+            f = OpenEXR.File(str(path), separate_channels=True)
+            parts = [(p.name(), {k: np.array(c.pixels) for k, c in p.channels.items()}) for p in f.parts]
+            raw = f.parts[0].header.get("minwarp:metadata") if f.parts else None
+            error = None
+        except Exception as err:  # OpenEXR raises plain RuntimeError / IOError
+            error = " ".join(str(err).split())
+    complaint = next((line.strip() for line in said() if line.strip()), None)
+    if error is not None or complaint is not None:
+        detail = (complaint or error).replace(str(path) + ": ", "").removeprefix("Warning: ")
+        raise MinwarpError(f"{path}: not a readable OpenEXR file ({detail[:200]})")
     if raw is None:
         raise MinwarpError(f"{path}: no 'minwarp:metadata' attribute: not written by minwarp")
-    return parts, json.loads(raw)
+    try:
+        meta = json.loads(raw)
+    except ValueError as err:
+        raise MinwarpError(f"{path}: 'minwarp:metadata' is not JSON ({err})") from None
+    if not isinstance(meta, dict):
+        raise MinwarpError(f"{path}: 'minwarp:metadata' is a {type(meta).__name__}, not a JSON object")
+    return parts, meta
+
+
+@contextlib.contextmanager
+def _captured_output():
+    """Capture what C++ and Python print on stdout / stderr inside the block.
+
+    Yields a callable returning the captured lines. File descriptors 1 and 2 are redirected
+    to a temporary file (OpenEXR writes there from C++), and ``sys.stdout`` / ``sys.stderr``
+    with them (the binding's Python-level warnings).
+    """
+    sys.stdout.flush()
+    sys.stderr.flush()
+    with tempfile.TemporaryFile(mode="w+b") as sink:
+        saved = [os.dup(1), os.dup(2)]
+        lines: list[str] = []
+        try:
+            os.dup2(sink.fileno(), 1)
+            os.dup2(sink.fileno(), 2)
+            py = io.StringIO()
+            with contextlib.redirect_stdout(py), contextlib.redirect_stderr(py):
+                yield lambda: lines
+        finally:
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            for fd in saved:
+                os.close(fd)
+            sink.seek(0)
+            lines.extend(py.getvalue().splitlines() if "py" in locals() else [])
+            lines.extend(sink.read().decode("utf-8", "replace").splitlines())

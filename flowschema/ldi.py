@@ -109,13 +109,10 @@ class Ldi:
 
     def write_exr(self, path) -> Path:
         """Write the multi-part EXR described in the module docstring (atomically)."""
-        return exr_io.write_parts(path, self._parts(), self.metadata())
+        return exr_io.write_parts(path, self.exr_parts(), self.metadata())
 
-    def encode_exr(self, path) -> None:
-        """:meth:`write_exr`'s file written in place (for a caller committing several files)."""
-        exr_io.encode_parts(path, self._parts(), self.metadata())
-
-    def _parts(self) -> list[tuple[str, dict[str, np.ndarray]]]:
+    def exr_parts(self) -> list[tuple[str, dict[str, np.ndarray]]]:
+        """The EXR parts ``[(layer<k>, {channel: (H, W) array})]`` of :meth:`write_exr`."""
         return [(f"layer{k}", self._layer_channels(k)) for k in range(self.layer_count)]
 
     def _layer_channels(self, k: int) -> dict[str, np.ndarray]:
@@ -143,34 +140,78 @@ class Ldi:
     def read_exr(cls, path) -> "Ldi":
         """Read a file written by :meth:`write_exr`; MinwarpError naming the file if it is not one."""
         parts, meta = exr_io.read_parts(path)
+        return cls.from_parts(parts, meta, str(path))
+
+    @classmethod
+    def from_parts(cls, parts, meta: dict, where: str) -> "Ldi":
+        """The LDI in EXR ``parts`` with header ``meta`` (:func:`flowschema.exr_io.read_parts`).
+
+        MinwarpError naming ``where`` for anything that is not an LDI of this format: a wrong
+        format or version, missing parts, channels or header keys, parts of different sizes,
+        and non-finite values where the format gives them no meaning (only an empty texel's
+        depth may be infinite).
+        """
         if meta.get("format") != "minwarp.ldi":
-            raise MinwarpError(f"{path}: not a minwarp LDI file (format {meta.get('format')!r})")
-        if int(meta.get("version", 0)) > LDI_FORMAT_VERSION:
+            raise MinwarpError(f"{where}: not a minwarp LDI file (format {meta.get('format')!r})")
+        try:
+            version = int(meta.get("version", 0))
+        except (TypeError, ValueError):
+            raise MinwarpError(f"{where}: LDI format version {meta.get('version')!r} is not a number") from None
+        if version > LDI_FORMAT_VERSION:
             raise MinwarpError(
-                f"{path}: LDI format version {meta['version']} is newer than this minwarp "
+                f"{where}: LDI format version {meta['version']} is newer than this minwarp "
                 f"supports ({LDI_FORMAT_VERSION}); upgrade minwarp"
             )
-        n_lights = len(meta["light_paths"])
+        if not parts:
+            raise MinwarpError(f"{where}: the LDI file has no layers")
         try:
+            n_lights = len(meta["light_paths"])
             layers = [_layer_arrays(ch, n_lights) for _, ch in parts]
+            shapes = {l["depth"].shape for l in layers}
+            if len(shapes) != 1:
+                raise MinwarpError(f"{where}: LDI layers differ in size ({sorted(shapes)})")
+            stack = {k: np.stack([l[k] for l in layers]) for k in layers[0]}
+            cam = dict(meta["camera"])
+            cam["world_from_camera"] = np.asarray(cam["world_from_camera"], np.float64).reshape(4, 4)
+            cam["clipping_range"] = tuple(float(v) for v in cam["clipping_range"])
+            ldi = cls(
+                **stack,
+                camera=CameraState(**cam),
+                time=float(meta["time"]),
+                frame=float(meta["frame"]),
+                light_paths=tuple(str(v) for v in meta["light_paths"]),
+                light_kinds=tuple(str(v) for v in meta["light_kinds"]),
+                object_paths=tuple(str(v) for v in meta["object_paths"]),
+                shading=str(meta["shading"]),
+                scene_path=meta["scene_path"],
+                extra=dict(meta.get("extra", {})),
+            )
         except KeyError as err:
-            raise MinwarpError(f"{path}: LDI part lacks channel {err.args[0]}") from None
-        stack = {k: np.stack([l[k] for l in layers]) for k in layers[0]}
-        cam = dict(meta["camera"])
-        cam["world_from_camera"] = np.asarray(cam["world_from_camera"], np.float64)
-        cam["clipping_range"] = tuple(cam["clipping_range"])
-        return cls(
-            **stack,
-            camera=CameraState(**cam),
-            time=float(meta["time"]),
-            frame=float(meta["frame"]),
-            light_paths=tuple(meta["light_paths"]),
-            light_kinds=tuple(meta["light_kinds"]),
-            object_paths=tuple(meta["object_paths"]),
-            shading=meta["shading"],
-            scene_path=meta["scene_path"],
-            extra=meta.get("extra", {}),
-        )
+            raise MinwarpError(f"{where}: LDI lacks {err.args[0]!r} (channel or header key)") from None
+        except (TypeError, ValueError, AttributeError) as err:
+            raise MinwarpError(f"{where}: malformed LDI header ({' '.join(str(err).split())})") from None
+        _check_finite(ldi, where)
+        return ldi
+
+
+def _check_finite(ldi: "Ldi", where: str) -> None:
+    """Refuse NaN anywhere and infinities except the depth of empty texels (``+inf``)."""
+    if not np.all(np.isfinite(ldi.camera.world_from_camera)) or not all(
+            np.isfinite(v) for v in (ldi.time, ldi.frame, *ldi.camera.clipping_range)):
+        raise MinwarpError(f"{where}: non-finite camera, time or frame in the LDI header")
+    bad_depth = np.isnan(ldi.depth) | (np.isinf(ldi.depth) & ldi.coverage)
+    if bad_depth.any():
+        k, y, x = np.argwhere(bad_depth)[0]
+        raise MinwarpError(f"{where}: layer{k} depth Z is {ldi.depth[k, y, x]} at pixel ({x}, {y}) of a covered texel "
+                           f"({int(bad_depth.sum())} texels): only an empty texel's depth may be infinite")
+    for name in ("color", "position", "normal", "albedo", "bary", "irradiance", "visibility"):
+        values = getattr(ldi, name)
+        covered = ldi.coverage.reshape(ldi.coverage.shape + (1,) * (values.ndim - 3))
+        bad = ~np.isfinite(values) & covered
+        if bad.any():
+            k, y, x = np.argwhere(bad)[0][:3]
+            raise MinwarpError(f"{where}: layer{k} {name} is not finite at pixel ({x}, {y}) "
+                               f"({int(bad.sum())} values)")
 
 
 def _layer_arrays(ch: dict[str, np.ndarray], n_lights: int) -> dict[str, np.ndarray]:

@@ -29,6 +29,46 @@ from usd_plugin.errors import MinwarpError
 from usd_plugin.validators import check_plan_shapes
 
 
+def schema_value(prim, name: str, where: str, missing: str = "is not authored"):
+    """The authored value of ``prim.name``; MinwarpError ``where: /Prim.name is not authored``.
+
+    Types are checked for the whole prim when the layer is opened (:func:`check_schema_types`).
+    """
+    attr = prim.GetAttribute(name)
+    if not attr or not attr.HasAuthoredValue():
+        raise MinwarpError(f"{where}: {prim.GetPath()}.{name} {missing}")
+    value = attr.Get()
+    if value is None:  # authored with a value USD could not read back (a block, a bad crate entry)
+        raise MinwarpError(f"{where}: {prim.GetPath()}.{name} has no readable value")
+    return value
+
+
+def check_schema_types(prim, where: str) -> None:
+    """MinwarpError for the first authored attribute of ``prim`` whose type is not its schema's.
+
+    The type is the one *authored* (the strongest spec's ``typeName``): ``UsdAttribute.GetTypeName``
+    reports the schema's type even when the layer says otherwise, and ``Get`` then returns the
+    authored value of the other type.
+    """
+    definition = prim.GetPrimDefinition()
+    for attr in prim.GetAuthoredAttributes():
+        declared = definition.GetAttributeDefinition(attr.GetName())
+        specs = attr.GetPropertyStack()
+        if declared and specs and specs[0].typeName != declared.GetTypeName():
+            raise MinwarpError(f"{where}: {prim.GetPath()}.{attr.GetName()} is a {specs[0].typeName}, "
+                               f"the schema says {declared.GetTypeName()}")
+
+
+def finite_or_error(values: np.ndarray, where: str, what: str) -> np.ndarray:
+    """``values`` if every entry is finite, else MinwarpError naming ``what`` and the first bad entry."""
+    bad = ~np.isfinite(values)
+    if bad.any():
+        first = int(np.flatnonzero(bad.ravel())[0])
+        raise MinwarpError(f"{where}: {what} has {int(bad.sum())} non-finite values "
+                           f"(entry {first} is {values.ravel()[first]})")
+    return values
+
+
 def plan_values(plan: Plan) -> dict:
     """The ``minwarp:plan:*`` / ``minwarp:outputs:*`` attribute values of ``plan``."""
     from pxr import Vt
@@ -71,14 +111,14 @@ def read_plan_prim(prim, domain: SampleDomain, resolution: tuple[int, int], wher
     """The :class:`Plan` stored on a plan prim; MinwarpError naming ``where`` and the attribute."""
 
     def get(name, dtype=None):
-        attr = prim.GetAttribute(name)
-        if not attr or not attr.HasAuthoredValue():
-            raise MinwarpError(f"{where}: {prim.GetPath()}.{name} is missing")
-        value = attr.Get()
+        value = schema_value(prim, name, where, "is missing")
         return np.asarray(value, dtype) if dtype is not None else value
 
     if get("minwarp:contents") != "plan":
         raise MinwarpError(f"{where}: holds a flow model but no plan (minwarp:contents = 'flow'); run minwarp plan")
+    for name in ("minwarp:plan:samples", "minwarp:plan:clusterBounds", "minwarp:plan:aggregation:values",
+                 "minwarp:plan:b", "minwarp:plan:p"):
+        finite_or_error(get(name, np.float64), f"{where}: {prim.GetPath()}", name)
     problems = check_plan_shapes(prim)  # lengths and index ranges: a corrupt plan never reaches an executor
     if problems:
         raise MinwarpError(problems[0] + (f" (and {len(problems) - 1} more problems)" if len(problems) > 1 else ""))

@@ -32,6 +32,13 @@ LDI layer k) or ``shadow:<k>:<light>`` (shadow flow of LDI layer k's visibility 
 ``light`` in ``minwarp:lights:paths``); indices plain decimal, k < L, light < n_lights, no
 repeats. Writing and reading refuse anything else with a MinwarpError.
 
+A plan layer and its side-cars share a content id (:func:`content_id`, SHA-256 of the side-cars'
+pixels): ``customData["minwarp:contentId"]`` on ``/MinwarpPlan`` and ``minwarp:contentId`` in each
+side-car's metadata. Reading compares them, so a side-car of another plan is refused. Reading
+also refuses attributes whose authored type is not the schema's, and non-finite values where
+the format gives them no meaning (plan samples, bounds and weights; flow of valid pixels; the
+LDI of covered texels).
+
 Every schema attribute is authored explicitly (stock USD without the plugin reads all of it);
 asset paths are relative to the layer; the layer sublayers and references nothing, and the
 scene file is only read. All files of one write go to temporary names first and are renamed
@@ -45,9 +52,11 @@ dependencies (``minwarp:scene`` is an asset dependency); side-cars are read from
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import math
 import os
+import re
 import shutil
 from pathlib import Path
 
@@ -57,12 +66,15 @@ from flowschema import atomic, exr_io
 from flowschema.domain import SampleDomain
 from flowschema.flow import FlowModel
 from flowschema.ldi import Ldi
-from flowschema.plan_io import plan_info, plan_values, read_plan_prim, read_timings, timings_path
+from flowschema.plan_io import (check_schema_types, finite_or_error, plan_info, plan_values, read_plan_prim, read_timings,
+                                schema_value, timings_path)
 from usd_plugin import register as reg
 from usd_plugin.errors import MinwarpError
-from usd_plugin.validators import (FLOW_SIDE_CAR_FORMAT, asset_as_file, authored, flow_channel_names,
+from usd_plugin.validators import (FLOW_SIDE_CAR_FORMAT, asset_as_file, flow_channel_names,
                                    flow_part_name, layer_source_problems, ldi_layer_names)
 
+CONTENT_ID = "minwarp:contentId"
+"""Key of :func:`content_id` in the plan prim's customData and in each side-car's metadata."""
 PLAN_PATH = "/MinwarpPlan"
 FLOW_PATH = "/MinwarpPlan/FlowModel"
 PRECISIONS = {"half": np.float16, "float": np.float32}
@@ -96,7 +108,7 @@ def write_flow(path, ldi: Ldi, flow: FlowModel, scene_path, precision: str = "ha
     _check_shapes(ldi, flow)
     if precision == "half" and np.any(np.abs(flow.weights[np.isfinite(flow.weights)]) > HALF_MAX):
         raise MinwarpError(f"{path}: flow pilot offsets (FlowModel.weights) exceed the half range ({HALF_MAX}); "
-                           f"write with precision='float'")
+                           f"write with --precision float")
     if plan is not None and plan.domain.names != flow.domain.names:
         raise MinwarpError(f"{path}: the plan's domain {plan.domain.names} is not the flow's {flow.domain.names}")
     if path.suffix == ".usdz":
@@ -107,17 +119,20 @@ def write_flow(path, ldi: Ldi, flow: FlowModel, scene_path, precision: str = "ha
     stem = path.name[: -len(path.suffix)]
     ldi_name, flow_name = f"{stem}.ldi.exr", f"{stem}.flow.exr"
     ldi_rel = dataclasses.replace(ldi, scene_path=scene_rel)
+    ldi_parts, flow_parts = ldi_rel.exr_parts(), _flow_parts(flow, weights)
+    cid = content_id(ldi_parts, flow_parts)
+    ldi_meta = {**ldi_rel.metadata(), CONTENT_ID: cid}
     flow_meta = {"format": FLOW_SIDE_CAR_FORMAT, "version": reg.SCHEMA_VERSION, "pilots": flow.n_pilots,
-                 "precision": precision, "layer_sources": list(flow.layer_sources)}
+                 "precision": precision, "layer_sources": list(flow.layer_sources), CONTENT_ID: cid}
     writers = []
     if plan is not None:
         timings = json.dumps(plan.planning_seconds, sort_keys=True, indent=1)
         writers.append((timings_path(path).name, lambda tmp: tmp.write_text(timings)))
     _commit(out_dir, writers + [
-        (ldi_name, ldi_rel.encode_exr),
-        (flow_name, lambda tmp: exr_io.encode_parts(tmp, _flow_parts(flow, weights), flow_meta)),
-        (path.name, lambda tmp: _export(
-            _stage(ldi, flow, scene_rel, precision, (ldi_name, flow_name), plan_values(plan) if plan else None), tmp)),
+        (ldi_name, lambda tmp: exr_io.encode_parts(tmp, ldi_parts, ldi_meta)),
+        (flow_name, lambda tmp: exr_io.encode_parts(tmp, flow_parts, flow_meta)),
+        (path.name, lambda tmp: _export(_stage(ldi, flow, scene_rel, precision, (ldi_name, flow_name),
+                                               plan_values(plan) if plan else None, cid), tmp)),
     ])
     _forget_cached(path)
     return path
@@ -169,6 +184,25 @@ def _flow_parts(flow: FlowModel, weights: np.ndarray) -> list:
     return parts
 
 
+def content_id(*part_lists) -> str:
+    """32 hex digits of SHA-256 over every part name, channel name, dtype, shape and pixel of the
+    side-cars, in order: the id that ties a plan layer to the side-cars written with it.
+
+    Two plans of the same shot with different settings (or any changed pixel) get different
+    ids; a side-car copied in from another plan is then one clear line instead of a silently
+    wrong image. SHA-256 runs at ~0.7 GB/s here (hardware SHA): ~1 s for a 1-megapixel plan.
+    """
+    digest = hashlib.sha256()
+    for parts in part_lists:
+        for name, channels in parts:
+            digest.update(name.encode() + b"\0")
+            for cname, arr in channels.items():
+                arr = np.ascontiguousarray(arr)
+                digest.update(f"{cname}:{arr.dtype.str}:{arr.shape}".encode() + b"\0")
+                digest.update(memoryview(arr).cast("B"))
+    return digest.hexdigest()[:32]
+
+
 def _export(stage, tmp: Path) -> None:
     try:
         ok = stage.GetRootLayer().Export(str(tmp))
@@ -178,12 +212,14 @@ def _export(stage, tmp: Path) -> None:
         raise MinwarpError("USD could not write the layer")
 
 
-def _stage(ldi: Ldi, flow: FlowModel, scene_rel: str, precision: str, side_cars, plan_values=None):
+def _stage(ldi: Ldi, flow: FlowModel, scene_rel: str, precision: str, side_cars, plan_values=None,
+           cid: str | None = None):
     """An in-memory stage with the plan and flow prims, every schema attribute authored.
 
     ``side_cars`` = (LDI file name, flow file name). ``plan_values`` ({attribute: value}, with
     ``minwarp:contents = "plan"``) fills the minwarp:plan:* / minwarp:outputs:* attributes, which
-    otherwise get their (empty) schema fallbacks.
+    otherwise get their (empty) schema fallbacks. ``cid`` (:func:`content_id`) goes to the plan
+    prim's ``customData["minwarp:contentId"]``.
     """
     ldi_name, flow_name = side_cars
     from pxr import Gf, Sdf, Usd, Vt
@@ -192,6 +228,8 @@ def _stage(ldi: Ldi, flow: FlowModel, scene_rel: str, precision: str, side_cars,
     stage.GetRootLayer().documentation = "minwarp plan layer: per-pixel data in the EXR side-cars beside it"
     plan = stage.DefinePrim(PLAN_PATH, reg.PLAN_TYPE)
     stage.SetDefaultPrim(plan)
+    if cid is not None:
+        plan.SetCustomDataByKey(CONTENT_ID, cid)
     dom = flow.domain
     values = {
         "minwarp:schemaVersion": reg.SCHEMA_VERSION,
@@ -301,13 +339,14 @@ def _open_plan(path):
     from pxr import Tf, Usd
 
     path = Path(path)
+    if path.is_dir():
+        raise MinwarpError(f"{path}: is a folder, not a plan layer")
     if not path.is_file():
         raise MinwarpError(f"{path}: no such file")
     try:
         stage = Usd.Stage.Open(str(path), Usd.Stage.LoadNone)
     except Tf.ErrorException as err:
-        detail = str(err).strip().splitlines()[-1][:160]
-        raise MinwarpError(f"{path}: not a readable USD layer ({detail})") from None
+        raise MinwarpError(f"{path}: not a readable USD layer ({tf_error_message(err)})") from None
     plan = stage.GetDefaultPrim() or stage.GetPrimAtPath(PLAN_PATH)
     if not plan or plan.GetTypeName() != reg.PLAN_TYPE:
         what = f"{plan.GetPath()} is a {plan.GetTypeName() or 'typeless prim'!r}" if plan else "no default prim"
@@ -323,14 +362,22 @@ def _open_plan(path):
     flows = [c for c in plan.GetChildren() if c.GetTypeName() == reg.FLOW_TYPE]
     if len(flows) != 1:
         raise MinwarpError(f"{path}: {plan.GetPath()} has {len(flows)} {reg.FLOW_TYPE} children, expected 1")
+    check_schema_types(plan, str(path))
+    check_schema_types(flows[0], str(path))
     return stage, plan, flows[0]
 
 
+def tf_error_message(err: Exception) -> str:
+    """The human part of a ``pxr.Tf.ErrorException``: the quoted messages of its ``Error in ...``
+    lines, without the C++ function and source file, the cause first and the
+    "Failed to open layer" summary left out when there is a cause."""
+    found = re.findall(r" : '(.*)'\s*$", str(err), flags=re.MULTILINE)
+    causes = [m for m in found if not m.startswith("Failed to open layer")] or found
+    return "; ".join(causes) if causes else " ".join(str(err).split())
+
+
 def _req(prim, name, path):
-    value = authored(prim, name)
-    if value is None:
-        raise MinwarpError(f"{path}: {prim.GetPath()}.{name} is not authored")
-    return value
+    return schema_value(prim, name, path)
 
 
 def _side_car(prim, name, path) -> str:
@@ -363,7 +410,10 @@ def read_flow(path) -> tuple[Ldi, FlowModel, dict]:
     files = {_side_car(plan, f"{reg.LDI_LAYER_PREFIX}:{n}:file", path) for n in layers}
     if len(files) != 1:
         raise MinwarpError(f"{path}: {plan.GetPath()}: LDI layers must share one side-car file, found {len(files)}")
-    ldi = _read_side_car(files.pop(), Ldi.read_exr)
+    ldi_file = files.pop()
+    ldi_parts, ldi_meta = _read_side_car(ldi_file, exr_io.read_parts)
+    _check_content_id(path, plan, ldi_file, ldi_meta)
+    ldi = Ldi.from_parts(ldi_parts, ldi_meta, ldi_file)
     w, h = meta["resolution"]
     if (ldi.layer_count, ldi.width, ldi.height) != (len(layers), w, h):
         raise MinwarpError(f"{path}: LDI side-car holds {ldi.layer_count} layers of {ldi.width}x{ldi.height}, "
@@ -394,6 +444,20 @@ def _read_side_car(resolved: str, read):
             raise MinwarpError(str(err).replace(local, resolved)) from None
 
 
+def _check_content_id(path, plan, side_car: str, side_meta: dict) -> None:
+    """MinwarpError when the plan layer and a side-car were not written together (:func:`content_id`).
+
+    Layers and side-cars written before content ids existed carry none and are not checked.
+    """
+    expected = plan.GetCustomDataByKey(CONTENT_ID)
+    found = side_meta.get(CONTENT_ID)
+    if expected is None and found is None:
+        return
+    if expected != found:
+        raise MinwarpError(f"{path}: side-car {side_car} belongs to another plan (content id {found or 'none'}, "
+                           f"the layer's is {expected or 'none'}): bake the plan again or restore its side-cars")
+
+
 def _read_flow_model(path, plan, model, meta, hw) -> FlowModel:
     domain = _domain(plan, path)
     k, sources = meta["n_pilots"], meta["flow_layers"]
@@ -403,6 +467,7 @@ def _read_flow_model(path, plan, model, meta, hw) -> FlowModel:
                            f"expected {k} x {domain.n_d}")
     resolved = _side_car(model, "minwarp:flow:file", path)
     parts, side_meta = _read_side_car(resolved, exr_io.read_parts)
+    _check_content_id(path, plan, resolved, side_meta)
     if side_meta.get("format") != FLOW_SIDE_CAR_FORMAT:
         raise MinwarpError(f"{resolved}: not a minwarp flow side-car (format {side_meta.get('format')!r})")
     if int(side_meta.get("version", 0)) > reg.SCHEMA_VERSION:
@@ -431,13 +496,19 @@ def _read_flow_model(path, plan, model, meta, hw) -> FlowModel:
             for t in range(k):
                 weights[layer, ..., t, i] = ch[f"pilot{t}.{c}"]  # half -> float32 is exact
         valid[layer] = ch["valid"] != 0
+    finite_or_error(root[valid], resolved, "flow root (root.X/Y/Z) of valid pixels")
+    finite_or_error(weights[valid], resolved, "pilot offsets (pilot<i>.X/Y/Z) of valid pixels")
+    finite_or_error(pilots, f"{path}: {model.GetPath()}", "minwarp:flow:pilots")
+    scale = float(_req(model, "minwarp:flow:kernelScale", path))
+    if not (math.isfinite(scale) and scale > 0.0):
+        raise MinwarpError(f"{path}: {model.GetPath()}.minwarp:flow:kernelScale is {scale}, not a finite scale > 0")
     return FlowModel(
         domain=domain,
         pilots=pilots.reshape(k, domain.n_d),
         root=root,
         weights=weights,
         valid=valid,
-        kernel_scale=float(_req(model, "minwarp:flow:kernelScale", path)),
+        kernel_scale=scale,
         poly_degree=int(_req(model, "minwarp:flow:polyDegree", path)),
         condition_number=float(_req(model, "minwarp:flow:conditionNumber", path)),
         kernel=str(_req(model, "minwarp:flow:kernel", path)),

@@ -126,8 +126,10 @@ def test_half_round_trip_within_half_precision(tmp_path):
     assert ch["pilot0.X"].dtype == np.float16 and ch["root.X"].dtype == np.float32 and ch["valid"].dtype == np.uint32
     assert sorted(ch) == sorted(["root.X", "root.Y", "root.Z", "valid"]
                                 + [f"pilot{i}.{c}" for i in range(K) for c in "XYZ"])  # no poly channels
+    cid = side_meta.pop(usd_io.CONTENT_ID)
     assert side_meta == {"format": "minwarp.flow", "version": 1, "pilots": K, "precision": "half",
                          "layer_sources": ["surface:0", "surface:1"]}
+    assert exr_io.read_parts(path.parent / "flow.ldi.exr")[1][usd_io.CONTENT_ID] == cid
 
 
 @pytest.mark.parametrize("precision", ["float", "half"])

@@ -1,0 +1,163 @@
+"""Plan and side-car readers: a mismatched, mistyped, non-finite or truncated input is one clear
+line (``replay`` and ``info`` exit 2), never a traceback, raw library output or a wrong image."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import examples
+from flowschema import exr_io, usd_io
+from tools.cli import main
+from usd_plugin.errors import MinwarpError
+
+
+@pytest.fixture(scope="module")
+def plans(tmp_path_factory) -> tuple[Path, Path]:
+    """Two plans of the same shot that differ only in the pilot count (so in their flow side-cars)."""
+    root = tmp_path_factory.mktemp("readers")
+    scene = examples.SHOTS["dancing_dummies"].author(root / "dd" / "dancing_dummies.usda")
+    a, b = root / "a" / "a.usdc", root / "b" / "b.usdc"
+    shot = [str(scene), "--res", "16x16", "--shading", "albedo"]
+    assert main(["bake", *shot, "--pilots", "8", "-o", str(a)]) == 0
+    assert main(["bake", *shot, "--pilots", "6", "-o", str(b)]) == 0
+    return a, b
+
+
+def _copy(plan: Path, to: Path) -> Path:
+    to.mkdir(parents=True, exist_ok=True)
+    for f in plan.parent.glob(plan.stem + ".*"):
+        shutil.copy(f, to / f.name)
+    return to / plan.name
+
+
+def _one_line_error(capsys, argv, *fragments) -> str:
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("minwarp: "), captured.err
+    assert "Traceback" not in captured.err and "Warning" not in captured.out + captured.err
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]
+    return lines[0]
+
+
+def _author(plan: Path, name: str, value, type_name=None, prim="/MinwarpPlan") -> None:
+    """Re-author ``prim.name`` in the layer file (with another type when ``type_name`` is given)."""
+    from pxr import Sdf, Usd
+
+    stage = Usd.Stage.Open(str(plan))
+    p = stage.GetPrimAtPath(prim)
+    if type_name is not None:
+        p.RemoveProperty(name)
+        p.CreateAttribute(name, getattr(Sdf.ValueTypeNames, type_name)).Set(value)
+    else:
+        p.GetAttribute(name).Set(value)
+    stage.GetRootLayer().Save()
+
+
+def test_side_cars_swapped_between_two_plans_of_the_same_shot_are_refused(plans, tmp_path, capsys):
+    a, b = plans
+    for side in ("ldi", "flow"):
+        mixed = _copy(a, tmp_path / side)
+        shutil.copy(b.with_name(f"b.{side}.exr"), mixed.with_name(f"a.{side}.exr"))
+        out = tmp_path / side / "o.exr"
+        _one_line_error(capsys, ["replay", str(mixed), "--backend", "cpu", "-o", str(out)],
+                        f"a.{side}.exr belongs to another plan")
+        assert not out.exists()
+    # the untouched pair still replays
+    assert main(["replay", str(a), "--backend", "cpu", "-o", str(tmp_path / "ok.exr")]) == 0
+
+
+@pytest.mark.parametrize("name, value", [
+    ("minwarp:plan:aggregation:values", "nan"),
+    ("minwarp:plan:samples", "nan"),
+    ("minwarp:plan:clusterBounds", "inf"),
+])
+def test_non_finite_plan_values_are_refused(plans, tmp_path, capsys, name, value):
+    from pxr import Usd, Vt
+
+    plan = _copy(plans[0], tmp_path)
+    stage = Usd.Stage.Open(str(plan))
+    values = np.array(stage.GetPrimAtPath("/MinwarpPlan").GetAttribute(name).Get(), np.float64)
+    del stage
+    values[len(values) // 2] = float(value)
+    _author(plan, name, Vt.DoubleArray.FromNumpy(values))
+    _one_line_error(capsys, ["replay", str(plan), "--backend", "cpu", "-o", str(tmp_path / "o.exr")],
+                    name, "non-finite")
+    assert not (tmp_path / "o.exr").exists()
+
+
+def _retyped(plan: Path, declaration: str, replacement: str) -> Path:
+    """The plan as a .usda beside it with the line declaring ``declaration`` replaced (USD keeps
+    the schema's type when asked to create a differently typed attribute: only text can)."""
+    from pxr import Sdf
+
+    lines = Sdf.Layer.FindOrOpen(str(plan)).ExportToString().splitlines()
+    hits = [i for i, line in enumerate(lines) if line.strip().startswith(declaration)]
+    assert len(hits) == 1, declaration
+    lines[hits[0]] = replacement
+    out = plan.with_suffix(".usda")
+    out.write_text("\n".join(lines) + "\n")
+    return out
+
+
+def test_a_plan_attribute_of_the_wrong_type_is_one_line_in_replay_and_info(plans, tmp_path, capsys):
+    plan = _copy(plans[0], tmp_path)
+    retyped = _retyped(plan, "uniform int minwarp:plan:sampleCount =", "uniform double minwarp:plan:sampleCount = 3.5")
+    _one_line_error(capsys, ["info", str(retyped)], "minwarp:plan:sampleCount is a double, the schema says int")
+    _one_line_error(capsys, ["replay", str(retyped), "--backend", "cpu", "-o", str(tmp_path / "o.exr")],
+                    "minwarp:plan:sampleCount is a double")
+    retyped = _retyped(plan, "uniform double minwarp:flow:kernelScale =", 'uniform string minwarp:flow:kernelScale = "big"')
+    _one_line_error(capsys, ["info", "--json", str(retyped)], "minwarp:flow:kernelScale is a string")
+
+
+def test_a_truncated_side_car_is_one_line_without_raw_openexr_output(plans, tmp_path, capsys):
+    for side in ("ldi", "flow"):
+        plan = _copy(plans[0], tmp_path / side)
+        exr = plan.with_name(f"a.{side}.exr")
+        exr.write_bytes(exr.read_bytes()[: exr.stat().st_size * 2 // 3])
+        _one_line_error(capsys, ["replay", str(plan), "--backend", "cpu", "-o", str(tmp_path / "o.exr")],
+                        f"a.{side}.exr: not a readable OpenEXR file")
+
+
+def test_non_finite_side_car_values_are_refused(plans, tmp_path):
+    plan = _copy(plans[0], tmp_path)
+    ldi, flow, _ = usd_io.read_flow(plan)
+    parts, meta = exr_io.read_parts(plan.with_name("a.ldi.exr"))
+    k, y, x = np.argwhere(ldi.coverage)[0]
+    parts[k][1]["Z"][y, x] = np.nan
+    exr_io.write_parts(plan.with_name("a.ldi.exr"), parts, meta)
+    with pytest.raises(MinwarpError, match=rf"layer{k} depth Z is nan at pixel \({x}, {y}\)"):
+        usd_io.read_flow(plan)
+    # an empty texel's infinite depth is the format's own meaning: accepted
+    assert np.isinf(ldi.depth[~ldi.coverage]).all() and (~ldi.coverage).any()
+
+    plan = _copy(plans[0], tmp_path / "flow")
+    parts, meta = exr_io.read_parts(plan.with_name("a.flow.exr"))
+    valid = parts[0][1]["valid"] != 0
+    parts[0][1]["root.X"][np.argwhere(valid)[0][0], np.argwhere(valid)[0][1]] = np.inf
+    exr_io.write_parts(plan.with_name("a.flow.exr"), parts, meta)
+    with pytest.raises(MinwarpError, match=r"a.flow.exr: flow root .* 1 non-finite values"):
+        usd_io.read_flow(plan)
+
+
+def test_truncated_layer_and_folder_messages_say_what_is_wrong(plans, tmp_path, capsys):
+    plan = _copy(plans[0], tmp_path)
+    plan.write_bytes(plan.read_bytes()[:3000])
+    line = _one_line_error(capsys, ["info", str(plan)], "not a readable USD layer", "possibly truncated")
+    assert "pxrInternal" not in line and "stage.cpp" not in line
+    _one_line_error(capsys, ["info", str(tmp_path)], "is a folder")
+
+
+def test_the_half_precision_hint_names_the_flag(tmp_path):
+    from tests.flowschema.test_usd_io import make_flow, make_ldi
+
+    flow = make_flow()
+    flow.weights[...] = 1e6
+    (tmp_path / "shot.usda").write_text("#usda 1.0\n")
+    with pytest.raises(MinwarpError, match="--precision float"):
+        usd_io.write_flow(tmp_path / "f.usdc", make_ldi(), flow, tmp_path / "shot.usda")
