@@ -4,6 +4,12 @@ embree (through embreex) works in float32; every hit it reports is re-intersecte
 float64 against the item's float64 triangle (Möller–Trumbore), so distances, positions and
 barycentrics are float64-accurate and independent of where a re-cast ray started. Ray time is
 fixed in embree: a moving scene is one :class:`RayScene` per time (DESIGN.md, embree facts).
+
+Camera-relative: embree sees the vertices and ray origins minus :attr:`RayScene.origin` (the
+snapshot camera's position), subtracted in float64 before the cast to float32, and ray offsets
+grow with the distance from that origin (:meth:`RayScene.offset_at`). A set 1e7 units from the
+world origin then traces with the precision it has at the origin (float32 spacing relative to
+the camera distance, ~6e-8 of it), not with the ~1 unit spacing of float32 at 1e7.
 """
 
 from __future__ import annotations
@@ -48,10 +54,14 @@ class RayScene:
         self._scene = rtcore_scene.EmbreeScene()
         self._items: list[MeshItem] = []
         self._geom_to_item: list[int] = []
+        #: (3,) float64 world point subtracted from everything embree sees: the camera position
+        self.origin = np.array(snapshot.camera.world_from_camera[:3, 3], np.float64)
+        if not np.all(np.isfinite(self.origin)):
+            self.origin = np.zeros(3)
         for index, item in enumerate(snapshot.meshes):
             if item.triangle_count == 0:
                 continue
-            vertices = np.ascontiguousarray(item.points, dtype=np.float32)
+            vertices = np.ascontiguousarray(item.points - self.origin, dtype=np.float32)
             indices = np.ascontiguousarray(item.triangles, dtype=np.int32)
             mesh_construction.TriangleMesh(self._scene, vertices, indices)
             self._geom_to_item.append(index)
@@ -82,7 +92,7 @@ class RayScene:
             if tmax is not None:
                 kwargs["dists"] = np.ascontiguousarray(tmax[s:e], np.float32)
             res = self._scene.run(
-                np.ascontiguousarray(origins[s:e], np.float32),
+                self._local(origins[s:e]),
                 np.ascontiguousarray(directions[s:e], np.float32),
                 output=1,
                 **kwargs,
@@ -105,7 +115,7 @@ class RayScene:
         for s in range(0, n, RAY_BATCH):
             e = min(n, s + RAY_BATCH)
             res = self._scene.run(
-                np.ascontiguousarray(origins[s:e], np.float32),
+                self._local(origins[s:e]),
                 np.ascontiguousarray(directions[s:e], np.float32),
                 dists=np.ascontiguousarray(np.minimum(tmax[s:e], 3.0e38), np.float32),
                 query="OCCLUDED",
@@ -113,9 +123,19 @@ class RayScene:
             out[s:e] = np.asarray(res) >= 0
         return out
 
+    def _local(self, points: np.ndarray) -> np.ndarray:
+        """World points (n, 3) float64 → embree's camera-relative float32 frame."""
+        return np.ascontiguousarray(np.asarray(points, np.float64) - self.origin, np.float32)
+
     def ray_offset(self, t: np.ndarray) -> np.ndarray:
-        """Step (scene units) past a hit at distance ``t`` that clears float32 self-hits."""
+        """Step (scene units) past a hit at distance ``t`` from :attr:`origin` (or from a ray
+        origin near it) that clears float32 self-hits."""
         return 1.0e-5 * self.extent + 2.0e-6 * np.abs(t)
+
+    def offset_at(self, points: np.ndarray) -> np.ndarray:
+        """(n,) :meth:`ray_offset` for rays leaving world ``points`` (n, 3): it grows with their
+        distance from :attr:`origin`, where embree's float32 coordinates are coarser."""
+        return self.ray_offset(np.linalg.norm(np.asarray(points, np.float64) - self.origin, axis=-1))
 
     def all_hits(self, origins, directions, max_layers: int) -> list[Hits]:
         """Every surface along each ray, front to back, up to ``max_layers`` (paper §3.1, LDI).

@@ -152,7 +152,7 @@ def shade(
     """
     n = position.shape[0]
     facing = normal * np.where(np.einsum("ij,ij->i", normal, view_dir) > 0.0, -1.0, 1.0)[:, None]
-    origin = position + facing * scene.ray_offset(np.linalg.norm(position, axis=-1))[:, None]
+    origin = position + facing * scene.offset_at(position)[:, None]
     centre = 0.5 * np.add(*scene.snapshot.bounds())
     irr = np.zeros((n, len(lights), 3))
     vis = np.ones((n, len(lights)))
