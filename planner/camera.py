@@ -149,6 +149,18 @@ class ThinLensCamera:
         sx, sy = self.screen_from_film(fx, fy)
         return np.stack([sx, sy, depth], axis=-1)
 
+    def clip_distances(self, directions_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(t_near, t_far), (n,) float64: where rays of unit world ``directions_world`` (n, 3)
+        leaving the lens plane (``z = 0``, any lens point or view offset) cross the planes
+        ``depth = near`` and ``depth = far`` of the camera's clippingRange (USD clips by depth
+        along the view axis, as a GL projection does). A ray that does not go forwards gets an
+        empty segment (``t_near = inf``)."""
+        near, far = self.state.clipping_range
+        forward = -(np.asarray(directions_world, np.float64) @ self.state.world_from_camera[:3, :3])[:, 2]
+        with np.errstate(divide="ignore"):
+            inv = np.where(forward > 0.0, 1.0 / np.maximum(forward, 1e-300), np.inf)
+        return near * inv, np.where(forward > 0.0, far * inv, np.inf)
+
     def pixel_centres(self) -> tuple[np.ndarray, np.ndarray]:
         """Screen coordinates of all pixel centres, row-major, (H*W,) float64 each."""
         ys, xs = np.mgrid[0 : self.height, 0 : self.width]

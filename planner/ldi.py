@@ -2,8 +2,10 @@
 
 The root sample is the lens centre, the shutter centre and the centre of every area light.
 All surfaces along each primary pinhole ray are found front to back with embree
-(:meth:`planner.raytrace.RayScene.all_hits`); each layer is shaded with :func:`planner.shading.shade`
-and stored float32. Layers that end up empty are dropped.
+(:meth:`planner.raytrace.RayScene.all_hits`), clipped to the camera's clippingRange (depths
+outside [near, far] are not seen, :meth:`planner.camera.ThinLensCamera.clip_distances`); each
+layer is shaded with :func:`planner.shading.shade` and stored float32. Layers that end up empty
+are dropped.
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ def render_ldi(
     rs = ray_scene or RayScene(snapshot)
     x, y = cam.pixel_centres()
     origins, dirs = cam.world_rays(x, y)  # pinhole: lens centre
-    layers = rs.all_hits(origins, dirs, max_layers)
+    layers = rs.all_hits(origins, dirs, max_layers, cam.clip_distances(dirs))  # camera clippingRange
     lights = shaded_lights(snapshot) if shading == "lit" else ()
     n_l = len(lights)
     n_layers = max(1, len(layers))

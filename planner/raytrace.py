@@ -79,8 +79,22 @@ class RayScene:
 
     # -- queries -----------------------------------------------------------------------------
 
-    def intersect(self, origins: np.ndarray, directions: np.ndarray, tmax=None) -> Hits:
-        """Closest hits of rays (n, 3) float64 origins and unit directions; ``tmax`` (n,) optional."""
+    def intersect(self, origins: np.ndarray, directions: np.ndarray, tmax=None, tmin=None) -> Hits:
+        """Closest hits of rays (n, 3) float64 origins and unit directions; ``tmax`` (n,) optional.
+
+        With ``tmin`` (n,) the ray is the segment ``[tmin, tmax]`` (a camera's clipping range,
+        :meth:`planner.camera.ThinLensCamera.clip_distances`): it starts at ``tmin`` and a hit
+        whose float64 distance lies outside the segment is a miss; ``t`` is still measured from
+        ``origins``.
+        """
+        if tmin is not None:
+            tmin = np.broadcast_to(np.asarray(tmin, np.float64), origins.shape[:1])
+            far = np.full(origins.shape[0], np.inf) if tmax is None else np.broadcast_to(np.asarray(tmax, np.float64), tmin.shape)
+            h = self.intersect(origins + directions * tmin[:, None], directions, np.maximum(far - tmin, 0.0))
+            t = h.t + tmin
+            keep = h.hit & (t <= far) & (far > tmin)
+            return Hits(np.where(keep, t, np.inf), np.where(keep, h.item, -1), np.where(keep, h.prim, -1),
+                        np.where(keep[:, None], h.bary, 0.0))
         n = origins.shape[0]
         t = np.full(n, np.inf)
         item = np.full(n, -1, np.int32)
@@ -90,7 +104,7 @@ class RayScene:
             e = min(n, s + RAY_BATCH)
             kwargs = {}
             if tmax is not None:
-                kwargs["dists"] = np.ascontiguousarray(tmax[s:e], np.float32)
+                kwargs["dists"] = np.ascontiguousarray(np.minimum(tmax[s:e], 3.0e38), np.float32)
             res = self._scene.run(
                 self._local(origins[s:e]),
                 np.ascontiguousarray(directions[s:e], np.float32),
@@ -137,17 +151,20 @@ class RayScene:
         distance from :attr:`origin`, where embree's float32 coordinates are coarser."""
         return self.ray_offset(np.linalg.norm(np.asarray(points, np.float64) - self.origin, axis=-1))
 
-    def all_hits(self, origins, directions, max_layers: int) -> list[Hits]:
+    def all_hits(self, origins, directions, max_layers: int, t_range=None) -> list[Hits]:
         """Every surface along each ray, front to back, up to ``max_layers`` (paper §3.1, LDI).
 
         Rays are re-cast from just past each hit (a step growing with the distance from the
         origin, :meth:`ray_offset`); a repeat of the previous layer's triangle, or a hit no
         farther than one step beyond it (a ray through a shared edge), is skipped and the ray
-        re-cast. Returns one :class:`Hits` per non-empty layer, ``t`` measured from the
-        original origins.
+        re-cast. ``t_range = (t_near, t_far)``, (n,) each, clips every ray to that segment (the
+        camera's clippingRange). Returns one :class:`Hits` per non-empty layer, ``t`` measured
+        from the original origins.
         """
         n = origins.shape[0]
-        travelled = np.zeros(n)
+        t_near, t_far = (np.zeros(n), None) if t_range is None else (
+            np.broadcast_to(np.asarray(t, np.float64), (n,)) for t in t_range)
+        travelled = np.array(t_near, np.float64)
         last_key = np.full(n, -1, np.int64)
         last_t = np.full(n, -np.inf)
         active = np.arange(n)
@@ -159,7 +176,10 @@ class RayScene:
                 if pending.size == 0:
                     break
                 o = origins[pending] + directions[pending] * travelled[pending, None]
-                h = self.intersect(o, directions[pending])
+                if t_far is None:
+                    h = self.intersect(o, directions[pending])
+                else:
+                    h = self.intersect(o, directions[pending], t_far[pending] - travelled[pending], 0.0)
                 t_abs = travelled[pending] + h.t
                 key = h.item.astype(np.int64) * (1 << 32) + h.prim
                 near = t_abs - last_t[pending] <= self.ray_offset(t_abs)

@@ -5,6 +5,8 @@ conventions): ``time`` over the shutter interval (object and camera motion), ``l
 over the thin-lens aperture, ``light_u, light_v`` over every area light, ``wavelength`` (chromatic aberration: the ray leaves through the
 undistorted pixel position and the sample is tinted by the wavelength's RGB response), plus the pixel area
 (box filter) and, with a dome light, one cosine-weighted ambient-occlusion ray per sample.
+Primary rays see only depths inside the camera's clippingRange, as the LDI
+(:meth:`planner.camera.ThinLensCamera.clip_distances`); shadow and dome rays are not clipped.
 Shading is the same function the LDI uses (:func:`planner.shading.shade`), so the reference
 differs from a warped result only by what warping gets wrong.
 
@@ -308,7 +310,8 @@ def _trace_batch(rs, cam, snap, lights, shading, layout: _Layout, pixel, u, view
     if layout.lens >= 0:  # stratified square → uniform disk (the lens domain)
         lens_u, lens_v = concentric_disk(2.0 * u[:, layout.lens] - 1.0, 2.0 * u[:, layout.lens + 1] - 1.0)
     origins, dirs = cam.world_rays(px, py, lens_u, lens_v, view_offset)
-    hits = rs.intersect(origins, dirs)
+    t_near, t_far = cam.clip_distances(dirs)  # the camera's clippingRange, per sample
+    hits = rs.intersect(origins, dirs, t_far, t_near)
     out = np.zeros((n, 4))
     idx = np.nonzero(hits.hit)[0]
     if idx.size == 0:

@@ -3,6 +3,8 @@
 USD stores ``focalLength`` and the apertures (and their offsets) in tenths of a scene unit; they
 are divided by 10 here. ``focusDistance`` and ``clippingRange`` are in scene units,
 ``shutter:open`` / ``shutter:close`` in frames relative to the frame being rendered.
+``clippingRange`` (near, far) bounds the depth (``-z`` in camera space) of what the camera
+sees: the LDI, the reference and the accumulation buffer drop surfaces outside it.
 Only perspective cameras are supported. ``world_from_camera`` is the camera's local-to-world
 transform with any scale removed (the nearest rotation, by polar decomposition).
 """
@@ -56,8 +58,9 @@ def camera_state(
 ) -> CameraState:
     """The camera ``prim`` at ``time`` (frames), validated.
 
-    Raises SceneError for an orthographic projection, ``fStop < 0``, ``focalLength <= 0`` or
-    ``horizontalAperture <= 0``, naming ``prim.attribute``.
+    Raises SceneError for an orthographic projection, ``fStop < 0``, ``focalLength <= 0``,
+    ``horizontalAperture <= 0`` or a clippingRange that is not finite ``0 < near < far``, naming
+    ``prim.attribute``.
     """
     cam = UsdGeom.Camera(prim)
     path = str(prim.GetPath())
@@ -71,7 +74,10 @@ def camera_state(
     _check(path, "focalLength", focal, focal > 0.0, "must be > 0")
     _check(path, "horizontalAperture", h_ap, h_ap > 0.0, "must be > 0")
     _check(path, "fStop", f_stop, f_stop >= 0.0, "must be >= 0 (0 = no depth of field)")
-    near, far = cam.GetClippingRangeAttr().Get(time)
+    near, far = (float(v) for v in cam.GetClippingRangeAttr().Get(time))
+    if not (np.isfinite(near) and np.isfinite(far) and 0.0 < near < far):
+        raise SceneError(f"{path}.clippingRange = ({near:g}, {far:g}): need finite 0 < near < far "
+                         "(scene units, depths along the view axis)")
     m = matrix_from_gf(UsdGeom.Imageable(prim).ComputeLocalToWorldTransform(time))
     if not np.all(np.isfinite(m)):
         raise SceneError(f"{path}.xformOpOrder gives a non-finite transform at time {time:g}")

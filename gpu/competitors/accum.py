@@ -8,7 +8,8 @@ samples (:func:`gpu.executor.aggregation_row`, :func:`gpu.executor.finalize`):
   time codes); topology is constant over the shutter, so colours / uvs are uploaded once and the
   positions and flat normals per distinct time (snapshots evaluated before the timed loop, up to
   :data:`PREFETCH_BYTES`, then on demand);
-- camera: minwarp's thin lens (:class:`planner.camera.ThinLensCamera`): the lens sample
+- camera: minwarp's thin lens (:class:`planner.camera.ThinLensCamera`), clipped to the camera's
+  clippingRange (:func:`clipped_depth_range`); the lens sample
   (lens_u, lens_v) is a point of the unit disk, used as it is; the view offset is
   ``0.5 * view_uv * baseline`` (scene units) like :mod:`planner.flow.compose`; the off-axis
   (sheared) matrix :func:`projection_matrix` reproduces ``ThinLensCamera.project``;
@@ -93,6 +94,16 @@ def depth_range(camera_from_world: np.ndarray, lo: np.ndarray, hi: np.ndarray) -
     far = max(float(depth.max()), 1e-3) * 1.01 + 1e-6
     near = max(float(depth.min()) * 0.99, far * 1e-4)
     return near, far
+
+
+def clipped_depth_range(scene_range: tuple[float, float], clipping_range: tuple[float, float]) -> tuple[float, float]:
+    """The projection's (near, far), scene units: the scene's depth range cut to the camera's
+    clippingRange, so GL's frustum clipping drops what USD clips (planar depth, as the LDI and
+    the reference). When the scene lies wholly outside it, the clipping range itself (GL then
+    clips everything)."""
+    near = max(scene_range[0], float(clipping_range[0]))
+    far = min(scene_range[1], float(clipping_range[1]))
+    return (near, far) if near < far else (float(clipping_range[0]), float(clipping_range[1]))
 
 
 @dataclass
@@ -357,7 +368,7 @@ class AccumRenderer:
             cam = ThinLensCamera(fr.camera, width, height)
             view = (0.5 * v["view_u"] * baseline, 0.5 * v["view_v"] * baseline)
             cfw = fr.camera.camera_from_world
-            near, far = depth_range(cfw, fr.lo, fr.hi)
+            near, far = clipped_depth_range(depth_range(cfw, fr.lo, fr.hi), fr.camera.clipping_range)
             clip = projection_matrix(cam, v["lens_u"], v["lens_v"], view, near, far) @ cfw
             if cam.lens_radius <= 0.0 and not any(view):
                 eye_c = np.zeros(3)
@@ -494,4 +505,5 @@ class AccumRenderer:
             self.ctx.release()
 
 
-__all__ = ["AccumRenderer", "projection_matrix", "screen_from_clip", "depth_range", "shadow_views"]
+__all__ = ["AccumRenderer", "projection_matrix", "screen_from_clip", "depth_range", "clipped_depth_range",
+           "shadow_views"]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import trimesh
 
@@ -92,6 +94,7 @@ def test_no_fake_layers_far_from_origin_tiny_scale_or_through_shared_edges():
         v = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], float) * scale
         v[:, 2] += offset
         cam = look_down_z(offset + 4.0 * scale, focal=5.0, aperture=3.0)
+        cam = dataclasses.replace(cam, clipping_range=(1e-2 * scale, 1e3 * scale))  # USD's (1, 1e6) clips 1e-3
         snap = snapshot([mesh_item(v, [[0, 1, 2], [0, 2, 3]], 0)], cam)
         ldi = render_ldi(snap, 32, 32, max_layers=4, shading="albedo")
         assert ldi.layer_count == 1, (scale, offset)
