@@ -15,6 +15,10 @@ from usd_plugin.errors import MinwarpError
 from usd_plugin.scene import Scene
 from usd_plugin.snapshot import CameraState, SceneSnapshot
 
+#: largest |frame| accepted: float64 time codes there are spaced 1.2e-7 frames apart, so shutter
+#: offsets and sub-frame samples keep ~1e-7 frame precision; 1e300 + 0.5 would be 1e300
+MAX_FRAME = 1.0e9
+
 
 @dataclass
 class Shot:
@@ -31,11 +35,13 @@ class Shot:
             raise MinwarpError(f"--fstop {fstop}: must be a finite number >= 0 (0 = pinhole)")
         if focus_distance is not None and not (math.isfinite(focus_distance) and focus_distance > 0.0):
             raise MinwarpError(f"--focus-distance {focus_distance}: must be a finite number > 0 scene units")
-        if frame is not None and not math.isfinite(frame):
-            raise MinwarpError(f"--frame {frame}: must be a finite time code")
+        if frame is not None:
+            check_frame(frame, "--frame")
         scene = Scene.open(path)
         cam = scene.resolve_camera(camera)
-        return cls(scene, cam, default_frame(scene) if frame is None else float(frame), fstop, focus_distance)
+        shot = cls(scene, cam, default_frame(scene) if frame is None else float(frame), fstop, focus_distance)
+        shot.camera_at(shot.frame)  # the camera's errors and warnings ("scale removed") now, with the others
+        return shot
 
     def camera_at(self, time: float, camera: str | None = None) -> CameraState:
         return self._override(self.scene.camera_at(time, self.camera))
@@ -65,9 +71,23 @@ class Shot:
         return cam
 
 
+def check_frame(frame: float, what: str) -> float:
+    """``frame`` as a float; MinwarpError naming ``what`` unless finite with ``|frame| <= MAX_FRAME``."""
+    try:
+        value = float(frame)
+    except (TypeError, ValueError):
+        raise MinwarpError(f"{what} {frame!r}: must be a number (a time code)") from None
+    if not (math.isfinite(value) and abs(value) <= MAX_FRAME):
+        raise MinwarpError(
+            f"{what} {value:g}: must be a finite time code with |frame| <= {MAX_FRAME:g} "
+            "(beyond it sub-frame shutter times lose their precision)"
+        )
+    return value
+
+
 def default_frame(scene: Scene) -> float:
     """The frame a shot renders by default: the root layer's ``minwarp:frame``, else the start time code."""
     data = scene.stage.GetRootLayer().customLayerData or {}
     if "minwarp:frame" in data:
-        return float(data["minwarp:frame"])
-    return float(scene.start_time_code)
+        return check_frame(data["minwarp:frame"], f"{scene.path}: customLayerData minwarp:frame =")
+    return check_frame(scene.start_time_code, f"{scene.path}: startTimeCode =")

@@ -6,7 +6,8 @@ are divided by 10 here. ``focusDistance`` and ``clippingRange`` are in scene uni
 ``clippingRange`` (near, far) bounds the depth (``-z`` in camera space) of what the camera
 sees: the LDI, the reference and the accumulation buffer drop surfaces outside it.
 Only perspective cameras are supported. ``world_from_camera`` is the camera's local-to-world
-transform with any scale removed (the nearest rotation, by polar decomposition).
+transform with any scale removed (the nearest rotation, by polar decomposition) and a warning
+("scale removed"); a singular transform (a scale of 0) is refused.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from .snapshot import CameraState
 
 TENTHS = 0.1  # scene units per USD camera lens unit (focalLength, apertures)
 SCALE_TOLERANCE = 1e-6  # relative; a camera matrix whose axes differ more from unit length warns
+SINGULAR_TOLERANCE = 1e-9  # smallest / largest singular value of the camera's 3x3 below this: refused
 
 # The auto-framing camera: a 36 x 24 (tenths of a unit) back and a 50 focal length, pulled back
 # until the bounds fit with AUTO_MARGIN on each side.
@@ -49,6 +51,7 @@ def _rigid(m: np.ndarray) -> tuple[np.ndarray, bool]:
 
 
 def _check(path: str, name: str, value: float, ok: bool, need: str) -> None:
+    """SceneError ``<prim>.<attribute> = <value>: <need>`` unless ``value`` is finite and ``ok``."""
     if not (ok and np.isfinite(value)):
         raise SceneError(f"{path}.{name} = {value:g}: {need}")
 
@@ -59,8 +62,9 @@ def camera_state(
     """The camera ``prim`` at ``time`` (frames), validated.
 
     Raises SceneError for an orthographic projection, ``fStop < 0``, ``focalLength <= 0``,
-    ``horizontalAperture <= 0`` or a clippingRange that is not finite ``0 < near < far``, naming
-    ``prim.attribute``.
+    ``horizontalAperture <= 0``, ``focusDistance < 0``, any non-finite value (shutter, apertures,
+    offsets), a clippingRange that is not finite ``0 < near < far`` or a singular transform,
+    naming ``prim.attribute``.
     """
     cam = UsdGeom.Camera(prim)
     path = str(prim.GetPath())
@@ -74,6 +78,17 @@ def camera_state(
     _check(path, "focalLength", focal, focal > 0.0, "must be > 0")
     _check(path, "horizontalAperture", h_ap, h_ap > 0.0, "must be > 0")
     _check(path, "fStop", f_stop, f_stop >= 0.0, "must be >= 0 (0 = no depth of field)")
+    focus = float(cam.GetFocusDistanceAttr().Get(time))
+    _check(path, "focusDistance", focus, focus >= 0.0, "must be >= 0 scene units")
+    h_off = float(cam.GetHorizontalApertureOffsetAttr().Get(time))
+    v_off = float(cam.GetVerticalApertureOffsetAttr().Get(time))
+    _check(path, "verticalAperture", v_ap, True, "must be a finite number")
+    _check(path, "horizontalApertureOffset", h_off, True, "must be a finite number")
+    _check(path, "verticalApertureOffset", v_off, True, "must be a finite number")
+    shutter_open = float(cam.GetShutterOpenAttr().Get(time))
+    shutter_close = float(cam.GetShutterCloseAttr().Get(time))
+    _check(path, "shutter:open", shutter_open, True, "must be a finite number of frames")
+    _check(path, "shutter:close", shutter_close, True, "must be a finite number of frames")
     near, far = (float(v) for v in cam.GetClippingRangeAttr().Get(time))
     if not (np.isfinite(near) and np.isfinite(far) and 0.0 < near < far):
         raise SceneError(f"{path}.clippingRange = ({near:g}, {far:g}): need finite 0 < near < far "
@@ -81,6 +96,10 @@ def camera_state(
     m = matrix_from_gf(UsdGeom.Imageable(prim).ComputeLocalToWorldTransform(time))
     if not np.all(np.isfinite(m)):
         raise SceneError(f"{path}.xformOpOrder gives a non-finite transform at time {time:g}")
+    sv = np.linalg.svd(m[:3, :3], compute_uv=False)
+    if not sv[0] > 0.0 or sv[-1] < SINGULAR_TOLERANCE * sv[0]:
+        raise SceneError(f"{path}.xformOpOrder gives a singular transform at time {time:g} "
+                         f"(a scale of 0 or a flattened axis: singular values {', '.join(f'{v:.3g}' for v in sv)})")
     world_from_camera, scaled = _rigid(m)
     if scaled and warn is not None:
         warn(f"camera {path} has a scaled or mirrored transform: scale removed")
@@ -90,13 +109,13 @@ def camera_state(
         focal_length=focal * TENTHS,
         horizontal_aperture=h_ap * TENTHS,
         vertical_aperture=v_ap * TENTHS,
-        horizontal_aperture_offset=float(cam.GetHorizontalApertureOffsetAttr().Get(time)) * TENTHS,
-        vertical_aperture_offset=float(cam.GetVerticalApertureOffsetAttr().Get(time)) * TENTHS,
-        clipping_range=(float(near), float(far)),
+        horizontal_aperture_offset=h_off * TENTHS,
+        vertical_aperture_offset=v_off * TENTHS,
+        clipping_range=(near, far),
         f_stop=f_stop,
-        focus_distance=float(cam.GetFocusDistanceAttr().Get(time)),
-        shutter_open=float(cam.GetShutterOpenAttr().Get(time)),
-        shutter_close=float(cam.GetShutterCloseAttr().Get(time)),
+        focus_distance=focus,
+        shutter_open=shutter_open,
+        shutter_close=shutter_close,
     )
 
 

@@ -7,6 +7,11 @@ rect ``w h |sx sy|``, disk ``pi r^2 |sx sy|``, sphere ``4 pi r^2 s^2`` with ``s^
 normalised (their radiance is an irradiance / a constant environment colour), nor is a
 ``treatAsPoint`` sphere (its area would be 0).
 
+Values are checked (:func:`read_light`): a non-finite or negative intensity / colour, a
+non-finite exposure, a rect width / height or disk radius that is not finite and > 0, a
+negative sphere radius or a distant angle outside [0, 180) is a SceneError naming
+``prim.attribute`` (exit 2), not a light silently dropped or black.
+
 Supported: DistantLight, SphereLight (incl. treatAsPoint), RectLight, DiskLight, DomeLight(_1)
 (constant colour only: an authored ``texture:file`` is warned about and ignored). Other UsdLux
 lights (Cylinder, Portal, Geometry, plugin lights) are warned about and skipped.
@@ -17,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 from pxr import Usd, UsdGeom, UsdLux
 
+from .errors import SceneError
 from .sampling import matrix_from_gf
 from .snapshot import Light
 
@@ -88,15 +94,35 @@ def blackbody_rgb(kelvin: float) -> np.ndarray:
     return np.maximum(rgb, 0.0)
 
 
+def _value(prim: Usd.Prim, attr: Usd.Attribute, time: float, ok, need: str):
+    """``attr`` at ``time`` as float64 (a number or an array); SceneError naming
+    ``prim.attribute`` when it is not finite or ``ok(value)`` is false."""
+    raw = attr.Get(time)
+    value = np.asarray(raw, np.float64)
+    if not (np.all(np.isfinite(value)) and bool(np.all(ok(value)))):
+        shown = f"{float(value):g}" if value.ndim == 0 else "(" + ", ".join(f"{v:g}" for v in value.ravel()) + ")"
+        raise SceneError(f"{prim.GetPath()}.{attr.GetName()} = {shown} at time {time:g}: {need}")
+    return float(value) if value.ndim == 0 else value
+
+
 def base_radiance(prim: Usd.Prim, time: float) -> np.ndarray:
-    """(3,) float64 ``intensity * 2**exposure * color [* blackbody(colorTemperature)]``."""
+    """(3,) float64 ``intensity * 2**exposure * color [* blackbody(colorTemperature)]``.
+
+    SceneError naming the attribute for a non-finite or negative intensity or colour, a
+    non-finite exposure or a colour temperature that is not finite and > 0 (when enabled).
+    """
     api = UsdLux.LightAPI(prim)
-    intensity = float(api.GetIntensityAttr().Get(time))
-    exposure = float(api.GetExposureAttr().Get(time))
-    color = np.asarray(api.GetColorAttr().Get(time), dtype=np.float64)
+    intensity = _value(prim, api.GetIntensityAttr(), time, lambda v: v >= 0.0, "must be a finite number >= 0")
+    exposure = _value(prim, api.GetExposureAttr(), time, lambda v: True, "must be a finite number (stops)")
+    color = _value(prim, api.GetColorAttr(), time, lambda v: v >= 0.0, "must be finite and >= 0 (linear RGB)")
     radiance = intensity * 2.0**exposure * color
+    if not np.all(np.isfinite(radiance)):
+        raise SceneError(f"{prim.GetPath()}.inputs:exposure = {exposure:g} at time {time:g}: "
+                         "intensity * 2^exposure overflows")
     if api.GetEnableColorTemperatureAttr().Get(time):
-        radiance = radiance * blackbody_rgb(api.GetColorTemperatureAttr().Get(time))
+        kelvin = _value(prim, api.GetColorTemperatureAttr(), time, lambda v: v > 0.0,
+                        "must be a finite number > 0 (kelvin)")
+        radiance = radiance * blackbody_rgb(kelvin)
     return radiance
 
 
@@ -113,23 +139,32 @@ def world_area(kind: str, width: float, height: float, radius: float, m: np.ndar
 
 
 def read_light(prim: Usd.Prim, time: float, xf_cache: UsdGeom.XformCache) -> Light:
-    """The light ``prim`` (a supported kind) at ``time`` (frames)."""
+    """The light ``prim`` (a supported kind) at ``time`` (frames).
+
+    SceneError naming ``prim.attribute`` for values no light can have (module doc) and for a
+    non-finite transform.
+    """
     kind = light_kind(prim)
     m = matrix_from_gf(xf_cache.GetLocalToWorldTransform(prim))
+    if not np.all(np.isfinite(m)):
+        raise SceneError(f"{prim.GetPath()}.xformOpOrder gives a non-finite transform at time {time:g}")
     width = height = radius = angle = 0.0
     treat_as_point = False
+    positive = (lambda v: v > 0.0), "must be a finite number > 0 (scene units)"
     if kind == "rect":
         light = UsdLux.RectLight(prim)
-        width = float(light.GetWidthAttr().Get(time))
-        height = float(light.GetHeightAttr().Get(time))
+        width = _value(prim, light.GetWidthAttr(), time, *positive)
+        height = _value(prim, light.GetHeightAttr(), time, *positive)
     elif kind == "disk":
-        radius = float(UsdLux.DiskLight(prim).GetRadiusAttr().Get(time))
+        radius = _value(prim, UsdLux.DiskLight(prim).GetRadiusAttr(), time, *positive)
     elif kind == "sphere":
         light = UsdLux.SphereLight(prim)
-        radius = float(light.GetRadiusAttr().Get(time))
+        radius = _value(prim, light.GetRadiusAttr(), time, lambda v: v >= 0.0,
+                        "must be a finite number >= 0 (scene units; 0 = a point light)")
         treat_as_point = bool(light.GetTreatAsPointAttr().Get(time))
     elif kind == "distant":
-        angle = float(UsdLux.DistantLight(prim).GetAngleAttr().Get(time))
+        angle = _value(prim, UsdLux.DistantLight(prim).GetAngleAttr(), time, lambda v: (v >= 0.0) & (v < 180.0),
+                       "must be in [0, 180) degrees")
     normalize = bool(UsdLux.LightAPI(prim).GetNormalizeAttr().Get(time))
     radiance = base_radiance(prim, time)
     if normalize and kind in ("rect", "disk", "sphere") and not treat_as_point:
