@@ -391,7 +391,11 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _shot_args(p: argparse.ArgumentParser) -> None:
+    from usd_plugin.loading import StrictFlag
+
     p.add_argument("scene", type=Path, metavar="SCENE", help="USD stage (.usd, .usda, .usdc, .usdz)")
+    p.add_argument("--strict", action=StrictFlag,
+                   help="a missing sublayer, reference, payload or texture is an error (exit 2), not a warning")
     p.add_argument("--camera", default=None, metavar="PRIM", help="camera prim path (default: the only one)")
     p.add_argument("--frame", type=float, default=None, help="frame (default: layer's minwarp:frame or start)")
     p.add_argument("--res", type=_resolution, default=(256, 256), metavar="WxH", help="image size (default 256x256)")

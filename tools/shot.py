@@ -29,15 +29,20 @@ class Shot:
     focus_distance: float | None = None
 
     @classmethod
-    def open(cls, path, camera=None, frame=None, fstop=None, focus_distance=None) -> "Shot":
-        """Open the stage, resolve the camera (errors list the cameras) and the frame."""
+    def open(cls, path, camera=None, frame=None, fstop=None, focus_distance=None, strict=None) -> "Shot":
+        """Open the stage, resolve the camera (errors list the cameras) and the frame.
+
+        ``strict`` (None: as an enclosing :func:`usd_plugin.loading.strict_loading` says, which
+        ``--strict`` sets, :class:`usd_plugin.loading.StrictFlag`): a missing sublayer,
+        reference, payload or texture is an error.
+        """
         if fstop is not None and not (math.isfinite(fstop) and fstop >= 0.0):
             raise MinwarpError(f"--fstop {fstop}: must be a finite number >= 0 (0 = pinhole)")
         if focus_distance is not None and not (math.isfinite(focus_distance) and focus_distance > 0.0):
             raise MinwarpError(f"--focus-distance {focus_distance}: must be a finite number > 0 scene units")
         if frame is not None:
             check_frame(frame, "--frame")
-        scene = Scene.open(path)
+        scene = Scene.open(path, strict)
         cam = scene.resolve_camera(camera)
         shot = cls(scene, cam, default_frame(scene) if frame is None else float(frame), fstop, focus_distance)
         shot.camera_at(shot.frame)  # the camera's errors and warnings ("scale removed") now, with the others

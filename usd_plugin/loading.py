@@ -4,13 +4,21 @@ USD reports unresolvable sublayers, references and payloads as composition error
 them as Tf warnings. Here they are trapped (``Tf.DiagnosticTrap``) and returned as one-line
 warnings naming the file; any other Tf warning or error raised while loading or evaluating is
 forwarded the same way, so nothing is printed behind the caller's back.
+
+Strict loading (``--strict``, for farms that must not render a broken shot): a composition
+error (missing sublayer, reference or payload) is a MinwarpError naming the stage and the
+asset, and :class:`usd_plugin.scene.Scene` refuses missing or unreadable texture files the same
+way. ``strict=None`` means "as the enclosing :func:`strict_loading` block says" (off outside
+one), so a command can turn it on for everything it opens.
 """
 
 from __future__ import annotations
 
+import argparse
 import contextlib
+import contextvars
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 from pxr import Tf, Usd
 
@@ -40,6 +48,50 @@ def diagnostics(warn: Callable[[str], None], skip_composition: bool = False):
                 warn(one_line(d.commentary))
 
 
+_STRICT = contextvars.ContextVar("minwarp_strict_loading", default=False)
+
+
+@contextlib.contextmanager
+def strict_loading(on: bool = True) -> Iterator[None]:
+    """Inside the block, stages opened with ``strict=None`` load strictly (module doc)."""
+    token = _STRICT.set(bool(on))
+    try:
+        yield
+    finally:
+        _STRICT.reset(token)
+
+
+def is_strict(strict: bool | None = None) -> bool:
+    """``strict`` itself, or for None whether an enclosing :func:`strict_loading` block is on."""
+    return _STRICT.get() if strict is None else bool(strict)
+
+
+class StrictFlag(argparse.Action):
+    """``--strict``: ``args.strict = True`` and the command (``args.func``) runs inside
+    :func:`usd_plugin.loading.strict_loading`, so every stage it opens loads strictly (composition
+    warnings and missing textures become one-line errors, exit 2). Scoped to that one call."""
+
+    def __init__(self, option_strings, dest, **kwargs):
+        kwargs.setdefault("default", False)
+        super().__init__(option_strings, dest, nargs=0, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        setattr(namespace, self.dest, True)
+        func = getattr(namespace, "func", None)
+        if func is not None and not getattr(func, "strict_loading", False):
+            namespace.func = _strictly(func)
+
+
+def _strictly(func):
+    def run(args):
+        with strict_loading():
+            return func(args)
+
+    run.strict_loading = True
+    run.__doc__ = func.__doc__
+    return run
+
+
 def _error_text(err: Exception) -> str:
     """The quoted message of a Tf.ErrorException, or its text."""
     text = one_line(str(err))
@@ -48,11 +100,12 @@ def _error_text(err: Exception) -> str:
     return text
 
 
-def open_stage(path) -> tuple[Usd.Stage, list[str]]:
+def open_stage(path, strict: bool | None = None) -> tuple[Usd.Stage, list[str]]:
     """Open ``path`` with all payloads loaded; returns (stage, load-time warnings).
 
     Raises MinwarpError (one line naming the file) when the file is missing, is not a file or
-    cannot be read as a USD layer.
+    cannot be read as a USD layer; and, when loading strictly (:func:`is_strict`), when the
+    stage has composition errors (the first one quoted, naming the layer, prim and asset).
     """
     p = Path(path)
     if not p.exists():
@@ -69,9 +122,13 @@ def open_stage(path) -> tuple[Usd.Stage, list[str]]:
             why = _error_text(err)
     if stage is None:
         raise MinwarpError(f"{p}: cannot open as a USD stage ({why or 'unreadable'})")
-    if listed:
-        warnings = [one_line(e) for e in stage.GetCompositionErrors()] + warnings
-    return stage, _unique(warnings)
+    composition = [one_line(e) for e in stage.GetCompositionErrors()] if listed else []
+    if is_strict(strict):
+        broken = composition or warnings  # without the list, every load-time warning counts
+        if broken:
+            more = f" (and {len(broken) - 1} more)" if len(broken) > 1 else ""
+            raise MinwarpError(f"{p}: --strict: {one_line(broken[0], 300)}{more}")
+    return stage, _unique(composition + warnings)
 
 
 def _unique(lines: list[str]) -> list[str]:

@@ -23,6 +23,7 @@ from typing import Callable
 import numpy as np
 from pxr import Sdf, Usd, UsdShade
 
+from .errors import SceneError
 from .geometry import Triangulation
 from .primvars import corner_values, find_primvar, uniform_corner_values
 from .snapshot import Texture
@@ -83,16 +84,24 @@ def _shader_id(shader: UsdShade.Shader) -> str:
 class MaterialReader:
     """Turns material bindings into :class:`Appearance`; warnings go to ``warn`` once each."""
 
-    def __init__(self, textures: TextureCache, warn: Callable[[str], None], time: float):
+    def __init__(self, textures: TextureCache, warn: Callable[[str], None], time: float, strict: bool = False):
         self._textures = textures
         self._warn_fn = warn
         self._said: set[str] = set()
         self._time = time  # frames, where static shading inputs are read
+        self._strict = strict  # a missing / unreadable texture file is a SceneError, not a warning
 
     def _warn(self, msg: str) -> None:
         if msg not in self._said:
             self._said.add(msg)
             self._warn_fn(msg)
+
+    def _missing_asset(self, msg: str) -> None:
+        """A texture file that is missing or unreadable: SceneError when strict, else a warning
+        that the fallback colour is used."""
+        if self._strict:
+            raise SceneError(f"--strict: {msg}")
+        self._warn(f"{msg}: {_FALLBACK}")
 
     # -- material -> spec ---------------------------------------------------------------
     def _diffuse_spec(self, material: UsdShade.Material):
@@ -195,15 +204,14 @@ class MaterialReader:
             self._warn(f"texture {spec.shader} has no inputs:file: {_FALLBACK}")
             return None
         if not spec.resolved:
-            self._warn(f"texture file {spec.asset!r} of {spec.shader} is missing: {_FALLBACK}")
+            self._missing_asset(f"texture file {spec.asset!r} of {spec.shader} is missing")
             return None
         if "<UDIM>" in spec.asset:
             self._warn(f"texture {spec.asset!r} of {spec.shader}: UDIM is not supported")
             return None
         image = self._textures.image(spec.resolved, spec.color_space)
         if isinstance(image, str):
-            self._warn(f"texture file {spec.resolved} of {spec.shader} cannot be read "
-                       f"({image}): {_FALLBACK}")
+            self._missing_asset(f"texture file {spec.resolved} of {spec.shader} cannot be read ({image})")
             return None
         uvs = corners(spec.st_primvar) if spec.st_primvar else None
         if uvs is None or uvs.shape[2] < 2:

@@ -32,7 +32,7 @@ from .camera import auto_camera, camera_state
 from .errors import SceneError
 from .items import discover
 from .lights import read_light
-from .loading import diagnostics, open_stage
+from .loading import diagnostics, is_strict, open_stage
 from .materials import MaterialReader
 from .sampling import xform_sample_times
 from .snapshot import CameraState, Light, MeshItem, SceneSnapshot
@@ -42,7 +42,9 @@ from .textures import TextureCache
 class Scene:
     """A USD stage and its render items, evaluated at any time code (frames)."""
 
-    def __init__(self, stage: Usd.Stage, path=None, warnings=()):
+    def __init__(self, stage: Usd.Stage, path=None, warnings=(), strict: bool | None = None):
+        """``strict`` (None: :func:`usd_plugin.loading.is_strict`): a missing or unreadable
+        texture file is a SceneError instead of a warning."""
         self.stage = stage
         self.path = Path(path) if path is not None else Path(stage.GetRootLayer().identifier)
         self.warnings: list[str] = []
@@ -54,7 +56,8 @@ class Scene:
         self.end_time_code = float(stage.GetEndTimeCode())
         self.up_axis = str(UsdGeom.GetStageUpAxis(stage))
         self.meters_per_unit = float(UsdGeom.GetStageMetersPerUnit(stage))
-        reader = MaterialReader(TextureCache(), self._warn, self.start_time_code)
+        self.strict = is_strict(strict)
+        reader = MaterialReader(TextureCache(), self._warn, self.start_time_code, self.strict)
         with diagnostics(self._warn):
             contents = discover(stage, reader, self.start_time_code,
                                 self.time_codes_per_second, self._warn)
@@ -67,10 +70,14 @@ class Scene:
                        f"camera (<auto>, {self.up_axis}-up, looking at the bounds from the front)")
 
     @classmethod
-    def open(cls, path) -> "Scene":
-        """Open a USD file; MinwarpError (naming the file) when it is missing or unreadable."""
-        stage, warnings = open_stage(path)
-        return cls(stage, path, warnings)
+    def open(cls, path, strict: bool | None = None) -> "Scene":
+        """Open a USD file; MinwarpError (naming the file) when it is missing or unreadable, or
+        when loading strictly (``strict``, or an enclosing
+        :func:`usd_plugin.loading.strict_loading`) and a sublayer, reference, payload or texture
+        file is missing."""
+        strict = is_strict(strict)
+        stage, warnings = open_stage(path, strict)
+        return cls(stage, path, warnings, strict)
 
     def _warn(self, message: str) -> None:
         if message not in self._said:
