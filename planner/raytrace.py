@@ -90,8 +90,9 @@ class RayScene:
         if tmin is not None:
             tmin = np.broadcast_to(np.asarray(tmin, np.float64), origins.shape[:1])
             far = np.full(origins.shape[0], np.inf) if tmax is None else np.broadcast_to(np.asarray(tmax, np.float64), tmin.shape)
-            h = self.intersect(origins + directions * tmin[:, None], directions, np.maximum(far - tmin, 0.0))
-            t = h.t + tmin
+            start = np.where(np.isfinite(tmin), tmin, 0.0)  # an empty segment (tmin = inf) casts nothing useful
+            h = self.intersect(origins + directions * start[:, None], directions, np.maximum(far - start, 0.0))
+            t = h.t + start
             keep = h.hit & (t <= far) & (far > tmin)
             return Hits(np.where(keep, t, np.inf), np.where(keep, h.item, -1), np.where(keep, h.prim, -1),
                         np.where(keep[:, None], h.bary, 0.0))

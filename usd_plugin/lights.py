@@ -98,6 +98,8 @@ def _value(prim: Usd.Prim, attr: Usd.Attribute, time: float, ok, need: str):
     """``attr`` at ``time`` as float64 (a number or an array); SceneError naming
     ``prim.attribute`` when it is not finite or ``ok(value)`` is false."""
     raw = attr.Get(time)
+    if raw is None:
+        raise SceneError(f"{prim.GetPath()}.{attr.GetName()} has no value at time {time:g} (blocked?): {need}")
     value = np.asarray(raw, np.float64)
     if not (np.all(np.isfinite(value)) and bool(np.all(ok(value)))):
         shown = f"{float(value):g}" if value.ndim == 0 else "(" + ", ".join(f"{v:g}" for v in value.ravel()) + ")"

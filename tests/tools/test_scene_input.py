@@ -109,3 +109,4 @@ def test_absurd_frame_is_one_line(tmp_path, capsys, frame):
 def test_large_but_representable_frame_renders(tmp_path, capsys):
     scene = _shot(tmp_path / "s.usda")
     assert main(["ldi", str(scene), "--frame", "1e8", "--res", "8x8", "-o", str(tmp_path / "o.exr")]) == 0
+
