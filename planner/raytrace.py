@@ -4,6 +4,12 @@ embree (through embreex) works in float32; every hit it reports is re-intersecte
 float64 against the item's float64 triangle (Möller–Trumbore), so distances, positions and
 barycentrics are float64-accurate and independent of where a re-cast ray started. Ray time is
 fixed in embree: a moving scene is one :class:`RayScene` per time (DESIGN.md, embree facts).
+
+Camera-relative: embree sees the vertices and ray origins minus :attr:`RayScene.origin` (the
+snapshot camera's position), subtracted in float64 before the cast to float32, and ray offsets
+grow with the distance from that origin (:meth:`RayScene.offset_at`). A set 1e7 units from the
+world origin then traces with the precision it has at the origin (float32 spacing relative to
+the camera distance, ~6e-8 of it), not with the ~1 unit spacing of float32 at 1e7.
 """
 
 from __future__ import annotations
@@ -48,10 +54,14 @@ class RayScene:
         self._scene = rtcore_scene.EmbreeScene()
         self._items: list[MeshItem] = []
         self._geom_to_item: list[int] = []
+        #: (3,) float64 world point subtracted from everything embree sees: the camera position
+        self.origin = np.array(snapshot.camera.world_from_camera[:3, 3], np.float64)
+        if not np.all(np.isfinite(self.origin)):
+            self.origin = np.zeros(3)
         for index, item in enumerate(snapshot.meshes):
             if item.triangle_count == 0:
                 continue
-            vertices = np.ascontiguousarray(item.points, dtype=np.float32)
+            vertices = np.ascontiguousarray(item.points - self.origin, dtype=np.float32)
             indices = np.ascontiguousarray(item.triangles, dtype=np.int32)
             mesh_construction.TriangleMesh(self._scene, vertices, indices)
             self._geom_to_item.append(index)
@@ -69,8 +79,23 @@ class RayScene:
 
     # -- queries -----------------------------------------------------------------------------
 
-    def intersect(self, origins: np.ndarray, directions: np.ndarray, tmax=None) -> Hits:
-        """Closest hits of rays (n, 3) float64 origins and unit directions; ``tmax`` (n,) optional."""
+    def intersect(self, origins: np.ndarray, directions: np.ndarray, tmax=None, tmin=None) -> Hits:
+        """Closest hits of rays (n, 3) float64 origins and unit directions; ``tmax`` (n,) optional.
+
+        With ``tmin`` (n,) the ray is the segment ``[tmin, tmax]`` (a camera's clipping range,
+        :meth:`planner.camera.ThinLensCamera.clip_distances`): it starts at ``tmin`` and a hit
+        whose float64 distance lies outside the segment is a miss; ``t`` is still measured from
+        ``origins``.
+        """
+        if tmin is not None:
+            tmin = np.broadcast_to(np.asarray(tmin, np.float64), origins.shape[:1])
+            far = np.full(origins.shape[0], np.inf) if tmax is None else np.broadcast_to(np.asarray(tmax, np.float64), tmin.shape)
+            start = np.where(np.isfinite(tmin), tmin, 0.0)  # an empty segment (tmin = inf) casts nothing useful
+            h = self.intersect(origins + directions * start[:, None], directions, np.maximum(far - start, 0.0))
+            t = h.t + start
+            keep = h.hit & (t <= far) & (far > tmin)
+            return Hits(np.where(keep, t, np.inf), np.where(keep, h.item, -1), np.where(keep, h.prim, -1),
+                        np.where(keep[:, None], h.bary, 0.0))
         n = origins.shape[0]
         t = np.full(n, np.inf)
         item = np.full(n, -1, np.int32)
@@ -80,9 +105,9 @@ class RayScene:
             e = min(n, s + RAY_BATCH)
             kwargs = {}
             if tmax is not None:
-                kwargs["dists"] = np.ascontiguousarray(tmax[s:e], np.float32)
+                kwargs["dists"] = np.ascontiguousarray(np.minimum(tmax[s:e], 3.0e38), np.float32)
             res = self._scene.run(
-                np.ascontiguousarray(origins[s:e], np.float32),
+                self._local(origins[s:e]),
                 np.ascontiguousarray(directions[s:e], np.float32),
                 output=1,
                 **kwargs,
@@ -105,7 +130,7 @@ class RayScene:
         for s in range(0, n, RAY_BATCH):
             e = min(n, s + RAY_BATCH)
             res = self._scene.run(
-                np.ascontiguousarray(origins[s:e], np.float32),
+                self._local(origins[s:e]),
                 np.ascontiguousarray(directions[s:e], np.float32),
                 dists=np.ascontiguousarray(np.minimum(tmax[s:e], 3.0e38), np.float32),
                 query="OCCLUDED",
@@ -113,21 +138,34 @@ class RayScene:
             out[s:e] = np.asarray(res) >= 0
         return out
 
+    def _local(self, points: np.ndarray) -> np.ndarray:
+        """World points (n, 3) float64 → embree's camera-relative float32 frame."""
+        return np.ascontiguousarray(np.asarray(points, np.float64) - self.origin, np.float32)
+
     def ray_offset(self, t: np.ndarray) -> np.ndarray:
-        """Step (scene units) past a hit at distance ``t`` that clears float32 self-hits."""
+        """Step (scene units) past a hit at distance ``t`` from :attr:`origin` (or from a ray
+        origin near it) that clears float32 self-hits."""
         return 1.0e-5 * self.extent + 2.0e-6 * np.abs(t)
 
-    def all_hits(self, origins, directions, max_layers: int) -> list[Hits]:
+    def offset_at(self, points: np.ndarray) -> np.ndarray:
+        """(n,) :meth:`ray_offset` for rays leaving world ``points`` (n, 3): it grows with their
+        distance from :attr:`origin`, where embree's float32 coordinates are coarser."""
+        return self.ray_offset(np.linalg.norm(np.asarray(points, np.float64) - self.origin, axis=-1))
+
+    def all_hits(self, origins, directions, max_layers: int, t_range=None) -> list[Hits]:
         """Every surface along each ray, front to back, up to ``max_layers`` (paper §3.1, LDI).
 
         Rays are re-cast from just past each hit (a step growing with the distance from the
         origin, :meth:`ray_offset`); a repeat of the previous layer's triangle, or a hit no
         farther than one step beyond it (a ray through a shared edge), is skipped and the ray
-        re-cast. Returns one :class:`Hits` per non-empty layer, ``t`` measured from the
-        original origins.
+        re-cast. ``t_range = (t_near, t_far)``, (n,) each, clips every ray to that segment (the
+        camera's clippingRange). Returns one :class:`Hits` per non-empty layer, ``t`` measured
+        from the original origins.
         """
         n = origins.shape[0]
-        travelled = np.zeros(n)
+        t_near, t_far = (np.zeros(n), None) if t_range is None else (
+            np.broadcast_to(np.asarray(t, np.float64), (n,)) for t in t_range)
+        travelled = np.array(t_near, np.float64)
         last_key = np.full(n, -1, np.int64)
         last_t = np.full(n, -np.inf)
         active = np.arange(n)
@@ -139,7 +177,10 @@ class RayScene:
                 if pending.size == 0:
                     break
                 o = origins[pending] + directions[pending] * travelled[pending, None]
-                h = self.intersect(o, directions[pending])
+                if t_far is None:
+                    h = self.intersect(o, directions[pending])
+                else:
+                    h = self.intersect(o, directions[pending], t_far[pending] - travelled[pending], 0.0)
                 t_abs = travelled[pending] + h.t
                 key = h.item.astype(np.int64) * (1 << 32) + h.prim
                 near = t_abs - last_t[pending] <= self.ray_offset(t_abs)
