@@ -23,7 +23,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return EXIT_USER_ERROR
     try:
-        return int(args.func(args) or 0)
+        return _run(args)
     except MinwarpError as err:
         print(f"minwarp: {err}", file=sys.stderr)
         return EXIT_USER_ERROR
@@ -43,6 +43,17 @@ def main(argv: list[str] | None = None) -> int:
 
 
 EXIT_BROKEN_PIPE = 141
+
+
+def _run(args) -> int:
+    """The verb, inside :func:`usd_plugin.loading.strict_loading` when ``--strict`` was given (every
+    stage it opens then refuses missing sublayers, references, payloads and textures)."""
+    if not getattr(args, "strict", False):
+        return int(args.func(args) or 0)
+    from usd_plugin.loading import strict_loading
+
+    with strict_loading():
+        return int(args.func(args) or 0)
 
 
 def _drop_stdout() -> None:
@@ -417,10 +428,8 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _shot_args(p: argparse.ArgumentParser) -> None:
-    from usd_plugin.loading import StrictFlag
-
     p.add_argument("scene", type=Path, metavar="SCENE", help="USD stage (.usd, .usda, .usdc, .usdz)")
-    p.add_argument("--strict", action=StrictFlag,
+    p.add_argument("--strict", action="store_true",
                    help="a missing sublayer, reference, payload or texture is an error (exit 2), not a warning")
     p.add_argument("--camera", default=None, metavar="PRIM", help="camera prim path (default: the only one)")
     p.add_argument("--frame", type=float, default=None, help="frame (default: layer's minwarp:frame or start)")

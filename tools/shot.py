@@ -33,7 +33,7 @@ class Shot:
         """Open the stage, resolve the camera (errors list the cameras) and the frame.
 
         ``strict`` (None: as an enclosing :func:`usd_plugin.loading.strict_loading` says, which
-        ``--strict`` sets, :class:`usd_plugin.loading.StrictFlag`): a missing sublayer,
+        ``--strict`` sets around the whole command in :func:`tools.cli.main`): a missing sublayer,
         reference, payload or texture is an error.
         """
         if fstop is not None and not (math.isfinite(fstop) and fstop >= 0.0):

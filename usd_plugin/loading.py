@@ -14,7 +14,6 @@ one), so a command can turn it on for everything it opens.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import contextvars
 from pathlib import Path
@@ -64,32 +63,6 @@ def strict_loading(on: bool = True) -> Iterator[None]:
 def is_strict(strict: bool | None = None) -> bool:
     """``strict`` itself, or for None whether an enclosing :func:`strict_loading` block is on."""
     return _STRICT.get() if strict is None else bool(strict)
-
-
-class StrictFlag(argparse.Action):
-    """``--strict``: ``args.strict = True`` and the command (``args.func``) runs inside
-    :func:`usd_plugin.loading.strict_loading`, so every stage it opens loads strictly (composition
-    warnings and missing textures become one-line errors, exit 2). Scoped to that one call."""
-
-    def __init__(self, option_strings, dest, **kwargs):
-        kwargs.setdefault("default", False)
-        super().__init__(option_strings, dest, nargs=0, **kwargs)
-
-    def __call__(self, parser, namespace, values, option_string=None):
-        setattr(namespace, self.dest, True)
-        func = getattr(namespace, "func", None)
-        if func is not None and not getattr(func, "strict_loading", False):
-            namespace.func = _strictly(func)
-
-
-def _strictly(func):
-    def run(args):
-        with strict_loading():
-            return func(args)
-
-    run.strict_loading = True
-    run.__doc__ = func.__doc__
-    return run
 
 
 def _error_text(err: Exception) -> str:
