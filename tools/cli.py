@@ -78,6 +78,7 @@ def cmd_ldi(args) -> int:
 
     out = _output_path(args.output, (".exr",))
     width, height = args.res
+    _check_memory(args.res, args.layers)
     t0 = time.perf_counter()
     shot = Shot.open(args.scene, args.camera, args.frame)
     _print_warnings(shot.scene.warnings)
@@ -174,6 +175,7 @@ def cmd_flow(args) -> int:
     from tools.bake import BakeSettings, build_flow
 
     out = _output_path(args.output, (".usdc", ".usda", ".usd", ".usdz"))
+    _check_memory(args.res, args.layers, args.pilots)
     settings = BakeSettings(
         camera=args.camera, frame=args.frame, res=args.res, effects=args.effects, pilots=args.pilots,
         layers=args.layers, fstop=args.fstop, focus_distance=args.focus_distance, shading=args.shading,
@@ -240,6 +242,7 @@ def cmd_bake(args) -> int:
     from tools.bake import bake
 
     out = _output_path(args.output, (".usdc", ".usda", ".usd", ".usdz"))
+    _check_memory(args.res, args.layers, args.pilots)
     bake(args.scene, out, _bake_settings(args), log=_log)
     return 0
 
@@ -258,6 +261,7 @@ def cmd_render(args) -> int:
     from tools.bake import bake, replay
 
     out = _output_path(args.output, (".exr",))
+    _check_memory(args.res, args.layers, args.pilots)
     plan_path = out.with_name(out.stem.replace("####", "") .rstrip(".") + ".plan.usdc")
     t = time.perf_counter()
     bake(args.scene, plan_path, _bake_settings(args), log=_log)
@@ -490,6 +494,43 @@ def _output_path(path: Path, suffixes: tuple[str, ...]) -> Path:
     if path.exists() and path.is_dir():
         raise MinwarpError(f"-o {path}: is a directory")
     return path
+
+
+LDI_BYTES_PER_LAYER_PIXEL = 128
+"""Peak bytes of rendering an LDI per layer and pixel: ``minwarp ldi`` grew by 505 MB per megapixel
+of 4 layers from 512² to 1024² (vehicle, measured with /usr/bin/time; the arrays alone are 68 B:
+float32 colour, depth, position, normal, albedo, barycentrics, int32 ids, plus the ray-cast buffers)."""
+
+
+def flow_bytes_per_layer_pixel(pilots: int) -> int:
+    """float32 root flow (3) and pilot offsets (3 K) plus the valid flag (flowschema.flow)."""
+    return 4 * (3 + 3 * pilots) + 1
+
+
+def _check_memory(res: tuple[int, int], layers: int, pilots: int | None = None) -> None:
+    """Refuse a shot whose LDI (and flow model, with ``pilots``) alone cannot fit in the memory
+    available now, before seconds of work end in a MemoryError. A lower bound (light channels,
+    shadow flow layers and the executor come on top), so nothing that could fit is refused."""
+    width, height = res
+    need = width * height * layers * (LDI_BYTES_PER_LAYER_PIXEL + (flow_bytes_per_layer_pixel(pilots) if pilots else 0))
+    have = _available_memory()
+    if have is not None and need > have:
+        what = "LDI and flow model" if pilots else "LDI"
+        raise MinwarpError(f"--res {width}x{height}: the {what} of {layers} layers need at least "
+                           f"{need / 2**30:.1f} GiB, {have / 2**30:.1f} GiB are available; lower --res or --layers"
+                           + (" or --pilots" if pilots else ""))
+
+
+def _available_memory() -> int | None:
+    """Bytes of memory available to a new allocation (Linux ``MemAvailable``), None if unknown."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
 
 
 def _print_warnings(warnings) -> None:

@@ -112,3 +112,18 @@ def test_bad_effects_and_output_names(tmp_path, capsys):
     _fails(capsys, ["reference", str(scene), "--effects", "bokeh", "-o", str(tmp_path / "o.exr")], "bokeh")
     _fails(capsys, ["reference", str(scene), "-o", str(tmp_path / "o.jpg")], "o.jpg")
     _fails(capsys, ["reference", str(scene), "--effects", "dof", "-o", str(tmp_path / "o.exr")], "fStop")
+
+
+@pytest.mark.parametrize("verb", ["ldi", "flow", "bake", "render"])
+def test_a_frame_too_large_for_memory_is_refused_before_any_work(tmp_path, capsys, verb, monkeypatch):
+    """--res 8192x8192 used to pass the pixel cap and die of MemoryError after 19 s."""
+    import tools.cli as cli
+
+    monkeypatch.setattr(cli, "_available_memory", lambda: 24 << 30)  # this machine kind: 24 GiB
+    scene = _stage(tmp_path / "s.usda")
+    out = tmp_path / ("o.exr" if verb in ("ldi", "render") else "o.usdc")
+    line = _fails(capsys, [verb, str(scene), "--res", "8192x8192", "-o", str(out)], "--res 8192x8192", "GiB")
+    assert "24.0 GiB are available" in line
+    assert not out.exists()
+    # a 4K frame's LDI still passes the check (the executor's memory is the fast-replay work)
+    cli._check_memory((4096, 2160), 4)

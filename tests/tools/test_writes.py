@@ -206,3 +206,17 @@ def test_upper_case_extension_is_written_and_reported_as_given(plan, tmp_path, c
     assert main(["replay", str(plan), "--backend", "cpu", "-o", str(tmp_path / "x.EXR")]) == 0
     assert sorted(os.listdir(tmp_path)) == ["x.EXR", "x.png"]
     assert f"wrote {tmp_path / 'x.EXR'}" in capsys.readouterr().out
+
+
+def test_bake_past_a_file_size_limit_keeps_the_previous_plan(plan, tmp_path):
+    """A full disk during the plan write was a RuntimeError traceback; now one line, old plan kept."""
+    scene = next(plan.parent.glob("dd/*.usda"))
+    target = tmp_path / "p.usdc"
+    assert main(["bake", str(scene), "--res", "16x16", "--shading", "albedo", "-o", str(target)]) == 0
+    before = {n: (tmp_path / n).read_bytes() for n in os.listdir(tmp_path)}
+    limit = min(len(b) for n, b in before.items() if n.endswith(".exr")) // 2
+    r = _cli("bake", scene, "--res", "24x24", "--shading", "albedo", "-o", target, preexec_fn=_limit_file_size(limit))
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert r.stderr.strip().splitlines()[-1].startswith("minwarp: ") and "Traceback" not in r.stderr, r.stderr
+    assert "cannot write" in r.stderr and "previous file is kept" in r.stderr
+    assert {n: (tmp_path / n).read_bytes() for n in os.listdir(tmp_path)} == before
