@@ -15,8 +15,14 @@ def test_demo_passes_write_the_table_and_images(tmp_path, capsys):
     for r in rows:
         assert 0.0 < r["ssim"] <= 1.0 and r["render_s"] > 0
         assert (tmp_path / f"{r['shading']}_{r['res']}" / "vehicle" / "render.exr").exists()
+        # the competitor: the fewest spp of an independent seed that reach minwarp's SSIM, or the most tried
+        assert r["raytrace_spp"] in (1, 2) and 0.0 < r["raytrace_ssim"] <= 1.0 and r["raytrace_s"] > 0
+        assert r["raytrace_reached"] == (r["raytrace_ssim"] >= r["ssim"])
+        assert r["raytrace_reached"] or r["raytrace_spp"] == 2
+        assert r["speedup"] == r["raytrace_s"] / r["render_s"]
     out = capsys.readouterr().out
     assert "minwarp demo, 24x24, shading albedo" in out and "| vehicle | shadows |" in out
+    assert "ray tracing spp" in out and "speed-up" in out
 
 
 def test_demo_rejects_bad_passes_and_shots(tmp_path, capsys):
