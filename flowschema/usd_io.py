@@ -52,6 +52,7 @@ dependencies (``minwarp:scene`` is an asset dependency); side-cars are read from
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -75,6 +76,8 @@ from usd_plugin.validators import (FLOW_SIDE_CAR_FORMAT, asset_as_file, flow_cha
 
 CONTENT_ID = "minwarp:contentId"
 """Key of :func:`content_id` in the plan prim's customData and in each side-car's metadata."""
+DIGEST = "minwarp:digest"
+"""Key of :func:`values_digest` in the plan prim's customData."""
 PLAN_PATH = "/MinwarpPlan"
 FLOW_PATH = "/MinwarpPlan/FlowModel"
 PRECISIONS = {"half": np.float16, "float": np.float32}
@@ -203,6 +206,46 @@ def content_id(*part_lists) -> str:
     return digest.hexdigest()[:32]
 
 
+def values_digest(*prims) -> str:
+    """32 hex digits of SHA-256 over every authored attribute of ``prims``: name, authored type
+    and value (arrays as their bytes; asset paths only as present, since a usdz package rewrites
+    them), in name order.
+
+    Stored in the plan prim's customData when the layer is written and checked when it is read,
+    so a value changed by a corrupt byte (a flipped bit in the samples or the aggregation
+    weights reads as a valid number) is a clear error instead of a silently different image. A
+    tool that edits a plan layer on purpose removes ``customData["minwarp:digest"]`` (then
+    nothing is checked) or writes the layer again with :func:`write_plan`.
+    """
+    digest = hashlib.sha256()
+    for prim in prims:
+        digest.update(str(prim.GetPath()).encode() + b"\0")
+        for attr in sorted(prim.GetAuthoredAttributes(), key=lambda a: a.GetName()):
+            specs = attr.GetPropertyStack()
+            type_name = str(specs[0].typeName) if specs else str(attr.GetTypeName())
+            digest.update(f"{attr.GetName()}:{type_name}".encode() + b"\0")
+            digest.update(_value_bytes(attr.Get()))
+    return digest.hexdigest()[:32]
+
+
+def _value_bytes(value) -> bytes:
+    if value is None:
+        return b"<none>"
+    if hasattr(value, "path") and hasattr(value, "resolvedPath"):  # Sdf.AssetPath
+        return b"asset"  # packaging (usdz) rewrites asset paths; side-cars are tied by content id
+    if isinstance(value, str):
+        return b"str:" + value.encode()
+    if isinstance(value, (bool, int, float)):
+        return f"{type(value).__name__}:{value!r}".encode()
+    try:
+        arr = np.asarray(value)
+    except Exception:  # noqa: BLE001 - anything USD hands back has a text form
+        arr = None
+    if arr is not None and arr.dtype.kind in "biuf":
+        return f"{arr.dtype.str}{arr.shape}:".encode() + np.ascontiguousarray(arr).tobytes()
+    return b"repr:" + repr(list(value) if hasattr(value, "__len__") else value).encode()
+
+
 def _export(stage, tmp: Path) -> None:
     try:
         ok = stage.GetRootLayer().Export(str(tmp))
@@ -270,6 +313,7 @@ def _stage(ldi: Ldi, flow: FlowModel, scene_rel: str, precision: str, side_cars,
         "minwarp:flow:file": Sdf.AssetPath("./" + flow_name),
         "minwarp:flow:precision": precision,
     })
+    plan.SetCustomDataByKey(DIGEST, values_digest(plan, model))
     return stage
 
 
@@ -334,6 +378,24 @@ def package_usdz(layer_path, usdz_path=None) -> Path:
 
 # --- reading ------------------------------------------------------------------------------------
 
+def _one_line_usd_errors(read):
+    """A public reader whose USD errors (``Tf.ErrorException``, e.g. a value the crate cannot
+    unpack) are one MinwarpError line naming the file, like every other bad input."""
+
+    @functools.wraps(read)
+    def wrapper(path, *args, **kwargs):
+        from pxr import Tf
+
+        try:
+            return read(path, *args, **kwargs)
+        except Tf.ErrorException as err:
+            raise MinwarpError(f"{path}: corrupt USD layer ({tf_error_message(err)})") from None
+        except UnicodeDecodeError as err:
+            raise MinwarpError(f"{path}: corrupt USD layer (text that is not UTF-8: {err.reason})") from None
+
+    return wrapper
+
+
 def _open_plan(path):
     """(stage, plan prim, flow prim) of a plan layer; MinwarpError naming the file otherwise."""
     from pxr import Tf, Usd
@@ -367,6 +429,15 @@ def _open_plan(path):
     return stage, plan, flows[0]
 
 
+def _check_digest(path, plan, model) -> None:
+    """After every specific check has passed: MinwarpError when a value differs from the one
+    written (:func:`values_digest`), which no range check can see."""
+    stored = plan.GetCustomDataByKey(DIGEST)
+    if stored is not None and stored != values_digest(plan, model):
+        raise MinwarpError(f"{path}: the layer's values do not match its digest ({DIGEST}): the file is corrupt "
+                           f"or was edited; bake the plan again")
+
+
 def tf_error_message(err: Exception) -> str:
     """The human part of a ``pxr.Tf.ErrorException``: the quoted messages of its ``Error in ...``
     lines, without the C++ function and source file, the cause first and the
@@ -398,13 +469,32 @@ def _domain(plan, path) -> SampleDomain:
         raise MinwarpError(f"{path}: {plan.GetPath()}.minwarp:domain:names: {err}") from None
 
 
+@_one_line_usd_errors
 def read_flow(path) -> tuple[Ldi, FlowModel, dict]:
     """Read a layer written by :func:`write_flow` (also a .usdz): ``(ldi, flow, meta)``.
 
     ``meta`` is :func:`info`. ``ldi.scene_path`` is the scene resolved against the layer.
     MinwarpError (one line naming the file and attribute) for anything wrong.
     """
-    _, plan, model = _open_plan(path)
+    stage, plan, model, ldi, flow, meta = _read_flow(path)
+    _check_digest(path, plan, model)
+    return ldi, flow, meta
+
+
+@_one_line_usd_errors
+def read_plan(path):
+    """Read a layer written by :func:`write_plan`: ``(ldi, flow, plan, meta)``."""
+    stage, prim, model, ldi, flow, meta = _read_flow(path)
+    plan = read_plan_prim(prim, flow.domain, tuple(meta["resolution"]), str(path))
+    plan.planning_seconds = read_timings(path)
+    _check_digest(path, prim, model)
+    del stage
+    return ldi, flow, plan, meta
+
+
+def _read_flow(path):
+    """:func:`read_flow`'s work without the digest check: ``(stage, plan prim, flow prim, ldi, flow, meta)``."""
+    stage, plan, model = _open_plan(path)
     meta = _info(path, plan, model)
     layers = ldi_layer_names(plan)
     files = {_side_car(plan, f"{reg.LDI_LAYER_PREFIX}:{n}:file", path) for n in layers}
@@ -422,17 +512,7 @@ def read_flow(path) -> tuple[Ldi, FlowModel, dict]:
     _check_layer_sources(meta["flow_layers"], ldi.layer_count, len(ldi.light_paths),
                          f"{path}: {model.GetPath()}.minwarp:flow:layerSources")
     flow = _read_flow_model(path, plan, model, meta, ldi.depth.shape[1:])
-    return ldi, flow, meta
-
-
-def read_plan(path):
-    """Read a layer written by :func:`write_plan`: ``(ldi, flow, plan, meta)``."""
-    ldi, flow, meta = read_flow(path)
-    stage, prim, _model = _open_plan(path)  # keep the stage alive while reading the prim
-    plan = read_plan_prim(prim, flow.domain, tuple(meta["resolution"]), str(path))
-    plan.planning_seconds = read_timings(path)
-    del stage
-    return ldi, flow, plan, meta
+    return stage, plan, model, ldi, flow, meta
 
 
 def _read_side_car(resolved: str, read):
@@ -517,6 +597,7 @@ def _read_flow_model(path, plan, model, meta, hw) -> FlowModel:
     )
 
 
+@_one_line_usd_errors
 def info(path) -> dict:
     """What a plan layer holds, from the USD layer alone (side-cars are not opened); JSON-ready.
 
@@ -527,7 +608,9 @@ def info(path) -> dict:
     ldi_layers [{name, file, part, coverage, depth_range}]``.
     """
     _, plan, model = _open_plan(path)
-    return _info(path, plan, model)
+    out = _info(path, plan, model)
+    _check_digest(path, plan, model)
+    return out
 
 
 _PLAN_KEYS = {"schema_version": ("minwarp:schemaVersion", int), "contents": ("minwarp:contents", str),

@@ -161,3 +161,25 @@ def test_the_half_precision_hint_names_the_flag(tmp_path):
     (tmp_path / "shot.usda").write_text("#usda 1.0\n")
     with pytest.raises(MinwarpError, match="--precision float"):
         usd_io.write_flow(tmp_path / "f.usdc", make_ldi(), flow, tmp_path / "shot.usda")
+
+
+def test_a_changed_value_that_passes_every_range_check_is_caught_by_the_digest(plans, tmp_path, capsys):
+    """A flipped bit in a stored weight reads as another valid number: only the digest sees it."""
+    from pxr import Sdf, Vt
+
+    plan = _copy(plans[0], tmp_path)
+    layer = Sdf.Layer.FindOrOpen(str(plan))
+    attr = layer.GetAttributeAtPath("/MinwarpPlan.minwarp:plan:aggregation:values")
+    values = np.array(attr.default, np.float64)
+    values[0] = np.nextafter(values[0], np.inf)  # the next float64: one bit
+    attr.default = Vt.DoubleArray.FromNumpy(values)
+    layer.Save()
+    _one_line_error(capsys, ["replay", str(plan), "--backend", "cpu", "-o", str(tmp_path / "o.exr")],
+                    "do not match its digest")
+    _one_line_error(capsys, ["info", str(plan)], "do not match its digest")
+    # a tool that edits on purpose drops the digest: the edit is then read as it is
+    stage_layer = Sdf.Layer.FindOrOpen(str(plan))
+    prim = stage_layer.GetPrimAtPath("/MinwarpPlan")
+    prim.customData = {k: v for k, v in prim.customData.items() if k != usd_io.DIGEST}
+    stage_layer.Save()
+    assert main(["replay", str(plan), "--backend", "cpu", "-o", str(tmp_path / "o.exr")]) == 0
