@@ -178,8 +178,10 @@ def test_a_changed_value_that_passes_every_range_check_is_caught_by_the_digest(p
                     "do not match its digest")
     _one_line_error(capsys, ["info", str(plan)], "do not match its digest")
     # a tool that edits on purpose drops the digest: the edit is then read as it is
-    stage_layer = Sdf.Layer.FindOrOpen(str(plan))
-    prim = stage_layer.GetPrimAtPath("/MinwarpPlan")
-    prim.customData = {k: v for k, v in prim.customData.items() if k != usd_io.DIGEST}
-    stage_layer.Save()
+    from pxr import Usd
+
+    stage = Usd.Stage.Open(str(plan))
+    stage.GetPrimAtPath("/MinwarpPlan").ClearCustomDataByKey(usd_io.DIGEST)
+    stage.GetRootLayer().Save()
+    del stage
     assert main(["replay", str(plan), "--backend", "cpu", "-o", str(tmp_path / "o.exr")]) == 0
