@@ -37,7 +37,8 @@ pixels): ``customData["minwarp:contentId"]`` on ``/MinwarpPlan`` and ``minwarp:c
 side-car's metadata. Reading compares them, so a side-car of another plan is refused. Reading
 also refuses attributes whose authored type is not the schema's, and non-finite values where
 the format gives them no meaning (plan samples, bounds and weights; flow of valid pixels; the
-LDI of covered texels).
+LDI of covered texels); last, it compares ``customData["minwarp:digest"]`` (:func:`values_digest`)
+with the values read, so a corrupt value that still reads as a valid number is refused too.
 
 Every schema attribute is authored explicitly (stock USD without the plugin reads all of it);
 asset paths are relative to the layer; the layer sublayers and references nothing, and the
