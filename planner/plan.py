@@ -33,6 +33,8 @@ from usd_plugin.errors import MinwarpError
 
 #: default largest number of samples a plan may have (--max-samples)
 DEFAULT_MAX_SAMPLES = 200_000
+#: most x1.05 steps :func:`fit_budget` takes raising p (1.05^2000 = 2e42)
+MAX_RAISE_STEPS = 2000
 
 
 def estimate_samples(b: np.ndarray, domain) -> int:
@@ -46,8 +48,43 @@ def estimate_samples(b: np.ndarray, domain) -> int:
     return int(math.ceil(n))
 
 
+def fewest_samples(domain) -> int:
+    """Fewest samples any ``--p`` can give on ``domain`` (one cell per dimension), before connection
+    sampling: 1, times 2 per view dimension (a view grid keeps both ends), lens clipped to the disk."""
+    return estimate_samples(np.zeros(domain.n_d), domain)
+
+
+def check_max_samples(max_samples) -> int:
+    """``--max-samples`` as an int >= 1, else one-line MinwarpError (0 or less cannot hold the root)."""
+    if not max_samples >= 1:  # NaN too
+        raise MinwarpError(f"--max-samples {max_samples}: must be >= 1 (the root sample alone is one)")
+    return int(max_samples)
+
+
+def check_plan_settings(p: float, tile: int, clusters: int, max_samples: int) -> int:
+    """Refuse bad planning flags with one line (before any costly stage); returns ``max_samples``."""
+    if not p > 0:
+        raise MinwarpError(f"--p {p}: must be > 0 pixels")
+    if tile < 1 or tile & (tile - 1):
+        raise MinwarpError(f"--tile {tile}: must be a power of two")
+    if clusters < 1:
+        raise MinwarpError(f"--clusters {clusters}: must be >= 1")
+    return check_max_samples(max_samples)
+
+
 def fit_budget(b: np.ndarray, p: float, domain, max_samples: int, raise_p: bool, warn=None) -> tuple[np.ndarray, float]:
-    """(b, p) within ``max_samples``: unchanged, or p raised (b scaled by p / p') when allowed."""
+    """(b, p) within ``max_samples``: unchanged, or p raised (b scaled by p / p') when allowed.
+
+    ``b`` (n_d,) samples per unit of s_d at ``p`` pixels. The search for p' multiplies p by 1.05
+    per step and ends: it is refused up front when ``max_samples`` is below
+    :func:`fewest_samples` (no p can reach it), and it takes at most :data:`MAX_RAISE_STEPS`
+    steps (1.05^2000 = 2e42: far beyond any finite bound of a real shot), then a MinwarpError.
+    """
+    max_samples = check_max_samples(max_samples)
+    b = np.asarray(b, np.float64)
+    if not np.all(np.isfinite(b)):
+        raise MinwarpError(f"--p {p:g}: the sample density b = speed / p is not finite ({b.tolist()}); "
+                           "use a larger --p")
     n_s = estimate_samples(b, domain)
     if n_s <= max_samples:
         return b, p
@@ -58,8 +95,21 @@ def fit_budget(b: np.ndarray, p: float, domain, max_samples: int, raise_p: bool,
             f"{max_samples}: raise --p (a larger warp per step), allow it with --raise-p, raise --max-samples, "
             "or reduce the blur (a larger fStop, a shorter shutter, a smaller light)"
         )
+    floor = fewest_samples(domain)
+    if floor > max_samples:
+        raise MinwarpError(
+            f"--max-samples {max_samples} --raise-p: no --p fits, the domain [{', '.join(domain.names)}] needs at "
+            f"least {floor} samples at any --p; use --max-samples >= {floor} or fewer views"
+        )
     scale = 1.0
+    steps = 0
     while estimate_samples(b / scale, domain) > max_samples:
+        steps += 1
+        if steps > MAX_RAISE_STEPS:
+            raise MinwarpError(
+                f"--raise-p: n_s = {n_s} at --p {p:g} does not fit --max-samples {max_samples} even at --p "
+                f"{p * scale:.3g}; raise --max-samples or reduce the blur"
+            )
         scale *= 1.05
     new_p = p * scale
     (warn or _warn)(f"plan: n_s = {n_s} > --max-samples {max_samples}: raised --p from {p:g} to {new_p:.3g} "
@@ -82,12 +132,7 @@ def make_plan(
 ) -> Plan:
     """The plan of ``flow`` (see the module docstring). ``farthest_first`` orders children for
     progressive previews (the first part of the traversal already covers the domain)."""
-    if not p > 0:
-        raise MinwarpError(f"--p {p}: must be > 0 pixels")
-    if tile < 1 or tile & (tile - 1):
-        raise MinwarpError(f"--tile {tile}: must be a power of two")
-    if clusters < 1:
-        raise MinwarpError(f"--clusters {clusters}: must be >= 1")
+    max_samples = check_plan_settings(p, tile, clusters, max_samples)
     domain = flow.domain
     specs = aggregation.parse_outputs(outputs, domain)
     seconds: dict[str, float] = {}

@@ -86,14 +86,16 @@ def bake(scene_path, out_path, settings: BakeSettings, log=print) -> dict[str, f
     """Scene → plan file at ``out_path``; returns seconds per stage (load, shading, flow, planning, write)."""
     from flowschema import usd_io
     from planner.aggregation import output_views
-    from planner.plan import DEFAULT_MAX_SAMPLES, make_plan
+    from planner.plan import DEFAULT_MAX_SAMPLES, check_plan_settings, make_plan
 
     s = settings
+    max_samples = check_plan_settings(s.p, s.tile, s.clusters,
+                                      DEFAULT_MAX_SAMPLES if s.max_samples is None else s.max_samples)
     _, _, domain, ldi, model, seconds = build_flow(scene_path, s, output_views(s.outputs), log)
     t = time.perf_counter()
     plan = make_plan(
         model, p=s.p, tile=s.tile, clusters=s.clusters, outputs=s.outputs,
-        max_samples=DEFAULT_MAX_SAMPLES if s.max_samples is None else s.max_samples,
+        max_samples=max_samples,
         raise_p=s.raise_p, seed=s.seed, shutter=s.shutter, warn=lambda m: log(f"minwarp: warning: {m}"),
     )
     seconds["planning"], t = time.perf_counter() - t, time.perf_counter()
