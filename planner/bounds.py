@@ -87,6 +87,15 @@ EXTRA_CANDIDATES = 16
 MAX_WORKERS = 4
 #: box corners are candidates up to this many dimensions (2^n_d of them); beyond, a seeded subset
 MAX_CORNER_DIMS = 6
+#: up to this many pilots the ascent's speed goes through the cardinal matrix (per evaluation
+#: O(n_d K^2), byte-identical with the plans made before); above, through the per-pixel RBF
+#: weights ``Mt @ w`` (O(n_d K): the same product, reassociated). See :meth:`_Kernel.speed2_rbf`.
+CARDINAL_PILOTS = 64
+#: the every-pilot ascent of a global leader starts from at most this many pilots (those of
+#: largest candidate speed at the pixel); every pilot while K + 1 <= this (the paper's rule)
+MAX_PILOT_STARTS = 64
+#: trajectory x pilot elements per ascent batch (float64 temporaries of 8 B each: 32 MB)
+ASCENT_ELEMENTS = 1 << 22
 
 
 @dataclass
@@ -281,6 +290,34 @@ class _Kernel:
         jac = np.matmul(hc, wxy)  # (m, n_d, 2): d v / d s_e
         return np.sum(v[:, 0] * v[:, 0], axis=1), 2.0 * np.matmul(jac, v[:, 0, :, None])[..., 0]
 
+    def rbf_weights(self, wxy: np.ndarray) -> np.ndarray:
+        """(m, Ku + P, 2) float64 ``Mt @ wxy``: pixel data (m, K, 2) in the RBF basis (Eq. 1's w_i,
+        then the polynomial and hinge terms), so that ``d f_xy / d s = dbeta(s) @ u``."""
+        return np.matmul(self.mt, wxy)
+
+    def speed2_rbf(self, s, signs, dim, uxy):
+        """:meth:`speed2` from the RBF weights ``uxy`` (m, Ku + P, 2) of :meth:`rbf_weights`.
+
+        The same value and gradient (``(dbeta Mt) w = dbeta (Mt w)``), but ``Mt`` is applied once
+        per pixel, not once per trajectory and step: an evaluation costs O(n_d Ku) instead of
+        O(n_d Ku K) (at K = 1000 pilots, 1000x less). Float64; the last bits differ from
+        :meth:`speed2` (another order of the sums), hence :data:`CARDINAL_PILOTS`."""
+        m = s.shape[0]
+        rows = np.arange(m)
+        ku, n_d = self.ku, self.n_d
+        diff, phi, phi3 = self._phi(s)
+        phi5 = phi3 * phi * phi
+        dd = diff[rows, :, dim]  # (m, Ku)
+        v = np.matmul((-dd * phi3)[:, None, :], uxy[:, :ku])[:, 0]  # (m, 2)
+        if self.degree:
+            v += uxy[rows, ku + 1 + dim]
+            for h, (d, _v) in enumerate(self.hinges):
+                v += np.where(dim == d, signs[:, h], 0.0)[:, None] * uxy[:, ku + 1 + n_d + h]
+        hess = 3.0 * (dd * phi5)[:, None, :] * np.swapaxes(diff, 1, 2)  # (m, n_d, Ku)
+        hess[rows, dim] -= phi3
+        jac = np.matmul(hess, uxy[:, :ku])  # (m, n_d, 2)
+        return np.sum(v * v, axis=1), 2.0 * np.matmul(jac, v[:, :, None])[..., 0]
+
 
 def _ascend(fun, s0: np.ndarray, lo: np.ndarray, hi: np.ndarray, step0=0.25, tol=1e-6, max_iter=80):
     """Projected gradient ascent of ``fun(s, idx) -> (value (m,), gradient (m, n_d))`` for many
@@ -323,17 +360,21 @@ def _ascend(fun, s0: np.ndarray, lo: np.ndarray, hi: np.ndarray, step0=0.25, tol
 
 
 
-def _ascend_parallel(fun, s0: np.ndarray, lo: np.ndarray, hi: np.ndarray, min_split: int = 4096):
-    """:func:`_ascend` with the trajectories split over threads (they are independent)."""
+def _ascend_parallel(fun, s0: np.ndarray, lo: np.ndarray, hi: np.ndarray, min_split: int = 4096, width: int = 1):
+    """:func:`_ascend` with the trajectories split over threads (they are independent), and into
+    batches of at most :data:`ASCENT_ELEMENTS` / ``width`` trajectories (``width``: the pilots an
+    evaluation touches per trajectory), so that memory stays bounded at any K."""
     m = s0.shape[0]
-    if m < min_split or _workers() == 1:
+    batches = -(-m * max(1, width) // ASCENT_ELEMENTS)
+    if batches <= 1 and (m < min_split or _workers() == 1):
         return _ascend(fun, s0, lo, hi)
 
     def job(span):
         a, b = span
         return _ascend(lambda s, ids: fun(s, ids + a), s0[a:b], lo[a:b], hi[a:b])
 
-    parts = _in_threads(job, _split(m, _workers()))
+    n_parts = max(batches, _workers() if m >= min_split else 1)
+    parts = _in_threads(job, _split(m, n_parts))
     return np.concatenate([x[0] for x in parts]), np.concatenate([x[1] for x in parts])
 
 # ---------------------------------------------------------------------------------------------
@@ -684,11 +725,17 @@ def _ascend_pairs(kernel, wflat, pix, dim, every, starts, cand, cand_signs, grad
     pilot = np.zeros(total, bool)
     pilot[: is_pilot.size] = is_pilot
     n_pilot = int(pilot.sum())
-    n_start = np.where(every, min(n_pilot + starts, total), min(starts, total))
+    n_from_pilots = min(n_pilot, MAX_PILOT_STARTS)
+    n_start = np.where(every, min(n_from_pilots + starts, total), min(starts, total))
     # best first; for the every-pilot pairs the pilots first, then the best others
     rank = np.argsort(-sp, axis=1, kind="stable")
     if np.any(every):
-        rank_e = np.argsort(np.where(pilot[None, :], -np.inf, -sp[every]), axis=1, kind="stable")
+        if n_pilot <= MAX_PILOT_STARTS:  # every pilot, in pilot order (the paper's rule)
+            rank_e = np.argsort(np.where(pilot[None, :], -np.inf, -sp[every]), axis=1, kind="stable")
+        else:  # the MAX_PILOT_STARTS pilots of largest speed, then the best others
+            by_speed = np.lexsort((-sp[every], np.broadcast_to(~pilot, sp[every].shape)), axis=1)
+            rank_e = np.concatenate([by_speed[:, :n_from_pilots], by_speed[:, n_pilot:],
+                                     by_speed[:, n_from_pilots:n_pilot]], axis=1)
         rank[every] = rank_e
     traj_p = np.repeat(np.arange(m), n_start)
     traj_c = rank[traj_p, _ranks(n_start)]
@@ -696,12 +743,18 @@ def _ascend_pairs(kernel, wflat, pix, dim, every, starts, cand, cand_signs, grad
     s0 = pool_s[tdim, traj_c]
     signs = pool_signs[tdim, traj_c]
     lo, hi = kernel.piece(signs)
-    twxy = wsel[traj_p]
+    if kernel.ku <= CARDINAL_PILOTS:
+        twxy = wsel[traj_p]
 
-    def fun(s, ids):
-        return kernel.speed2(s, signs[ids], tdim[ids], twxy[ids])
+        def fun(s, ids):
+            return kernel.speed2(s, signs[ids], tdim[ids], twxy[ids])
+    else:  # Mt once per pair, not per trajectory and step (O(K) per evaluation, not O(K^2))
+        uxy = kernel.rbf_weights(wsel)  # (m, Ku + P, 2)
 
-    s_end, f_end = _ascend_parallel(fun, s0, lo, hi)
+        def fun(s, ids):
+            return kernel.speed2_rbf(s, signs[ids], tdim[ids], uxy[traj_p[ids]])
+
+    s_end, f_end = _ascend_parallel(fun, s0, lo, hi, width=kernel.ku)
     found = np.sqrt(np.maximum(f_end, 0.0))
     # the best trajectory of every pair (ties: the first)
     order = np.lexsort((-found, traj_p))

@@ -18,9 +18,18 @@ from flowschema.flow import FlowModel
 from flowschema.ldi import Ldi
 from planner.flow.compose import FlowContext, exact_flow
 from planner.pilots import pilot_samples
+from planner.progress import EVERY_SECONDS, QUIET_SECONDS, Progress
 from planner.rbf import factor_pilots, pilot_offsets, time_kinks
+from usd_plugin.errors import MinwarpError
 
 DEFAULT_PILOTS = 12
+#: most pilots K (``--pilots``). The flow data (layers x H x W x (K + 1) x 3 floats, in memory,
+#: in the side-car and read by every replayed sample's request pass) and the fit grow with K:
+#: 256 pilots hold 20x the default's data (at 1024^2 with 4 layers: 13 GB of float32).
+MAX_PILOTS = 256
+#: pilots whose exact flow is evaluated in the first batch; the rest follow in batches with a
+#: progress line when the first batch predicts a long stage (:mod:`planner.progress`)
+FIRST_PILOT_BATCH = 16
 
 
 @dataclass
@@ -55,6 +64,46 @@ def exact_layer_flow(ldi: Ldi, domain: SampleDomain, samples: np.ndarray, ctx: F
     return np.stack(layers, axis=1)
 
 
+def check_pilots(k) -> int:
+    """``--pilots`` as an int in [1, :data:`MAX_PILOTS`], else a one-line MinwarpError."""
+    if not k >= 1:
+        raise MinwarpError(f"--pilots {k}: must be >= 1")
+    if k > MAX_PILOTS:
+        raise MinwarpError(
+            f"--pilots {k}: at most {MAX_PILOTS} (the flow data, its fit and every replayed sample's request "
+            f"grow with the pilot count: {MAX_PILOTS} is {(MAX_PILOTS + 1) / (DEFAULT_PILOTS + 1):.0f}x the default "
+            f"{DEFAULT_PILOTS}'s)")
+    return int(k)
+
+
+def pilot_flows(ldi: Ldi, domain: SampleDomain, pilots: np.ndarray, ctx: FlowContext, sources, log=None) -> np.ndarray:
+    """:func:`exact_layer_flow` at ``pilots`` (K, n_d): (K, F, H, W, 3) float64.
+
+    The first :data:`FIRST_PILOT_BATCH` pilots go first; when they predict the rest to take
+    longer than :data:`planner.progress.QUIET_SECONDS`, the rest follow in batches of about
+    :data:`planner.progress.EVERY_SECONDS` / 2 each with progress lines to ``log``. Every
+    pilot's flow is computed on its own, so the batches give the same values as one call."""
+    n = pilots.shape[0]
+    first = min(n, FIRST_PILOT_BATCH)
+    t0 = time.perf_counter()
+    parts = [exact_layer_flow(ldi, domain, pilots[:first], ctx, sources)]
+    if first == n:
+        return parts[0]
+    per_pilot = (time.perf_counter() - t0) / first
+    if per_pilot * (n - first) <= QUIET_SECONDS:
+        parts.append(exact_layer_flow(ldi, domain, pilots[first:], ctx, sources))
+        return np.concatenate(parts, axis=0)
+    progress = Progress("flow", n, log, unit="pilots")
+    progress.start = t0
+    progress.update(first)
+    batch = max(1, int(0.5 * EVERY_SECONDS / max(per_pilot, 1e-9)))
+    for a in range(first, n, batch):
+        parts.append(exact_layer_flow(ldi, domain, pilots[a : a + batch], ctx, sources))
+        progress.update(min(n, a + batch))
+    progress.close()
+    return np.concatenate(parts, axis=0)
+
+
 def build_flow_model(
     ldi: Ldi,
     domain: SampleDomain,
@@ -63,18 +112,21 @@ def build_flow_model(
     poly_degree: int = 1,
     shadow_layers: list[tuple[int, int]] | None = None,
     kinks: bool = True,
+    log=None,
 ) -> FlowBuild:
     """Fit the model of ``ldi``'s flow over ``domain`` from ``k`` pilots plus s = 0.
 
     ``kinks``: add hinge terms at the authored time samples inside the shutter (:func:`time_kinks`).
+    ``k`` is at most :data:`MAX_PILOTS`. ``log``: where progress lines of a long stage go.
     """
+    k = check_pilots(k)
     t0 = time.perf_counter()
     pilots = pilot_samples(domain.n_d, k if domain.n_d else 0)
     kink_values = time_kinks(ctx.shot, ctx.shutter) if (kinks and "time" in domain.names and poly_degree) else ()
     hinges = tuple((domain.index("time"), v) for v in kink_values)
     basis = factor_pilots(pilots, poly_degree, hinges=hinges)
     sources = flow_layer_sources(ldi, shadow_layers or [])
-    flows = exact_layer_flow(ldi, domain, pilots, ctx, sources)  # (K, F, H, W, 3)
+    flows = pilot_flows(ldi, domain, pilots, ctx, sources, log)  # (K, F, H, W, 3)
     t1 = time.perf_counter()
     root = flows[0]
     valid = np.all(np.isfinite(flows), axis=(0, -1))  # surfaces that vanish at a pilot drop out

@@ -193,3 +193,27 @@ def make_plan(
 
 def _warn(message: str) -> None:
     print(f"minwarp: warning: {message}", file=sys.stderr)
+
+
+def replay_work(plan: Plan, n_flow_layers: int, height: int, width: int, steps: int | None = None) -> tuple[int, int]:
+    """What replaying the first ``steps`` samples (default all) of ``plan`` touches, in flow-layer
+    pixels x samples: (every pixel at every step: the request, shading and aggregation passes;
+    the pixels of the tiles searched, i.e. not skipped and in a cluster that updates, at every
+    step but the root's). ``height`` x ``width``: the image; ``n_flow_layers``: F."""
+    n = plan.n_samples if steps is None else max(1, min(int(steps), plan.n_samples))
+    every = int(n) * int(n_flow_layers) * int(height) * int(width)
+    clusters = np.asarray(plan.tile_clusters)
+    if clusters.size == 0:  # no tiling: every tile is searched at every step
+        return every, (n - 1) * int(n_flow_layers) * int(height) * int(width)
+    t = int(plan.tile_size)
+    n_ty, n_tx = clusters.shape
+    rows = np.minimum(t, height - t * np.arange(n_ty)).clip(0)
+    cols = np.minimum(t, width - t * np.arange(n_tx)).clip(0)
+    tile_px = rows[:, None] * cols[None, :]  # (n_ty, n_tx) pixels of each tile inside the image
+    updates = np.asarray(plan.cluster_updates)
+    if updates.ndim != 2 or updates.shape[1] == 0:
+        return every, 0
+    k = updates.shape[1]
+    per_cluster = np.bincount(clusters[clusters >= 0].ravel(), weights=tile_px[clusters >= 0].ravel(), minlength=k)[:k]
+    searched = float(updates[1:n].astype(np.float64).sum(axis=0) @ per_cluster)
+    return every, int(round(searched)) * int(n_flow_layers)

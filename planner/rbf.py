@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from flowschema.flow import CardinalBasis
+from flowschema.flow import MERGE_DISTANCE, CardinalBasis, _distinct, system_matrix
 from usd_plugin.errors import MinwarpError
 
 #: largest condition number accepted before the kernel scale is reduced
@@ -53,11 +53,15 @@ def factor_pilots(pilots: np.ndarray, poly_degree: int = 1, kernel_scale: float 
     (halved until the condition number is at most :data:`MAX_CONDITION`)."""
     n_d = pilots.shape[1]
     a = default_kernel_scale(max(n_d, 1)) if kernel_scale is None else float(kernel_scale)
-    basis = CardinalBasis.factor(pilots, a, poly_degree, hinges=hinges)
-    while kernel_scale is None and basis.condition_number > MAX_CONDITION and a > MIN_KERNEL_SCALE:
-        a *= 0.5
-        basis = CardinalBasis.factor(pilots, a, poly_degree, hinges=hinges)
-    return basis
+    pts = np.asarray(pilots, np.float64)
+    if kernel_scale is None and pts.ndim == 2 and pts.shape[0] >= 1 and np.all(np.isfinite(pts)):
+        # the search costs one condition number (an SVD) per halving; the QR is done once, at the
+        # scale chosen (the same sequence of scales and the same basis as factoring at every step)
+        hinges = tuple((int(d), float(v)) for d, v in hinges)
+        system = pts[_distinct(pts, MERGE_DISTANCE)]
+        while np.linalg.cond(system_matrix(system, a, poly_degree, hinges)) > MAX_CONDITION and a > MIN_KERNEL_SCALE:
+            a *= 0.5
+    return CardinalBasis.factor(pilots, a, poly_degree, hinges=hinges)
 
 
 def time_kinks(shot, shutter: tuple[float, float], max_kinks: int = MAX_KINKS) -> tuple[float, ...]:

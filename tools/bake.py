@@ -18,6 +18,29 @@ from usd_plugin.errors import MinwarpError
 
 BACKENDS = ("auto", "gl", "cpu")
 
+#: CPU executor (numba) replay cost model, per sample:
+#: ``CPU_MS_PER_STEP + every x CPU_NS_PER_PIXEL_SAMPLE + searched x (CPU_NS_PER_SEARCHED_PIXEL +
+#: (2r + 1)^2 CPU_NS_PER_SEARCH_CANDIDATE)`` with every / searched the flow-layer pixels of
+#: :func:`planner.plan.replay_work` and r = ceil(p) the search radius.
+#: Source: DESIGN.md's idle figures of this machine kind (2 cores, 4ebb94c, albedo: garden 512^2
+#: 92 ms per sample, Space Station 512^2 69 ms, garden 1024^2 at p = 4 1010 ms), with the
+#: replay_work of the same plans (re-baked on this branch: n_s 1506 / 14936 / 364, as there;
+#: 465 k / 191 k / 1.83 M searched pixels per step of 1.05 M / 1.05 M / 4.19 M), and the split
+#: between the per-step and the per-pixel cost from CPU replays of garden at 64^2, 128^2 and
+#: 256^2 measured on this branch (41 ms + 99 ns per pixel and 7.5 ms + 28 ns per candidate at
+#: load average 7.5, i.e. ~3x the idle cost). The model gives 90 / 67 / 1010 ms for the three
+#: idle figures; on a machine shared with other jobs, expect up to ~3x longer.
+CPU_MS_PER_STEP = 16.0
+CPU_NS_PER_PIXEL_SAMPLE = 33.0
+CPU_NS_PER_SEARCHED_PIXEL = 36.0
+CPU_NS_PER_SEARCH_CANDIDATE = 5.3
+#: GL runtime on a hardware GPU, nanoseconds per image pixel and sample: the paper's ~0.5 ms per
+#: 1-megapixel sample (DESIGN.md "Performance model"); not measured here (no GPU on this machine)
+GL_NS_PER_PIXEL_SAMPLE = 0.5
+#: a replay predicted to take longer than this (seconds) is announced before it starts, with
+#: what would make it cheaper
+SLOW_REPLAY_SECONDS = 60.0
+
 
 @dataclass
 class BakeSettings:
@@ -51,13 +74,12 @@ def build_flow(scene_path, settings: BakeSettings, views: str = "none", log=prin
     from planner.effects import resolve_effects
     from planner.flow.compose import FlowContext
     from planner.flow.shadow import shadow_layers_needed
-    from planner.flowmodel import build_flow_model
+    from planner.flowmodel import build_flow_model, check_pilots
     from planner.ldi import render_ldi
     from tools.shot import Shot
 
     s = settings
-    if s.pilots < 1:
-        raise MinwarpError(f"--pilots {s.pilots}: must be >= 1")
+    check_pilots(s.pilots)
     if s.baseline is not None and not (np.isfinite(s.baseline) and s.baseline > 0.0):
         raise MinwarpError(f"--baseline {s.baseline}: must be a finite number > 0 scene units")
     seconds: dict[str, float] = {}
@@ -77,7 +99,7 @@ def build_flow(scene_path, settings: BakeSettings, views: str = "none", log=prin
     baseline = s.baseline if s.baseline is not None else default_baseline(ldi.camera)
     ctx = FlowContext(shot, effects.shutter, baseline=(baseline, baseline))
     shadows = shadow_layers_needed(ldi, domain) if effects.shadows else []
-    model = build_flow_model(ldi, domain, ctx, s.pilots, shadow_layers=shadows).model
+    model = build_flow_model(ldi, domain, ctx, s.pilots, shadow_layers=shadows, log=log).model
     seconds["flow"] = time.perf_counter() - t
     return shot, effects, domain, ldi, model, seconds
 
@@ -109,8 +131,42 @@ def bake(scene_path, out_path, settings: BakeSettings, log=print) -> dict[str, f
     return seconds
 
 
-def make_executor(backend: str):
-    """An executor for ``backend`` ('auto': GL on a hardware GPU, else the CPU executor)."""
+def predict_replay_seconds(plan, n_flow_layers: int, height: int, width: int, executor: str = "cpu",
+                           progressive: float = 1.0) -> float:
+    """Predicted seconds of replaying ``plan`` (the first ``progressive`` fraction of its samples)
+    on ``executor`` ('cpu' or 'gl'), from :func:`planner.plan.replay_work` and the cost model of
+    :data:`CPU_MS_PER_STEP` (CPU) or :data:`GL_NS_PER_PIXEL_SAMPLE` (GL). Numba compilation and
+    the output write are not included."""
+    from gpu.executor import n_progressive_steps, search_radius
+    from planner.plan import replay_work
+
+    steps = n_progressive_steps(plan.n_samples, progressive)
+    every, searched = replay_work(plan, n_flow_layers, height, width, steps)
+    if executor == "gl":
+        return 1e-9 * steps * height * width * GL_NS_PER_PIXEL_SAMPLE
+    r = search_radius(plan.p)
+    per_searched = CPU_NS_PER_SEARCHED_PIXEL + (2 * r + 1) ** 2 * CPU_NS_PER_SEARCH_CANDIDATE
+    return 1e-3 * steps * CPU_MS_PER_STEP + 1e-9 * (every * CPU_NS_PER_PIXEL_SAMPLE + searched * per_searched)
+
+
+def slow_replay_warning(predicted: float, plan, executor: str, res: tuple[int, int]) -> str | None:
+    """The one-line warning for a replay predicted to exceed :data:`SLOW_REPLAY_SECONDS`, with what
+    would make it cheaper; None when it is not."""
+    from planner.progress import duration
+
+    if predicted <= SLOW_REPLAY_SECONDS:
+        return None
+    dims = ", ".join(plan.domain.names) or "none"
+    return (f"minwarp: warning: the replay is predicted to take about {duration(predicted)} on {executor} "
+            f"({plan.n_samples} samples at --p {plan.p:.3g}, {res[0]}x{res[1]}, domain [{dims}]); cheaper: "
+            f"a larger --p, fewer effects (--effects), a lower --res, a smaller --max-samples (with --raise-p), "
+            f"or --progressive")
+
+
+def make_executor(backend: str, on_sample=None):
+    """An executor for ``backend`` ('auto': GL on a hardware GPU, else the CPU executor).
+    ``on_sample(state)``: the CPU executor's per-step callback (progress); GL gets none (it would
+    read every step back)."""
     if backend not in BACKENDS:
         raise MinwarpError(f"--backend {backend!r}: expected one of {', '.join(BACKENDS)}")
     if backend in ("gl", "auto"):
@@ -130,13 +186,15 @@ def make_executor(backend: str):
             ctx.release()
     from gpu.cpu import CpuExecutor
 
-    return CpuExecutor(premultiplied=True)
+    return CpuExecutor(premultiplied=True, on_sample=on_sample)
 
 
 def replay(plan_path, out_path, backend: str = "auto", progressive: float = 1.0, log=print):
     """Plan file → output images at ``out_path``; returns (seconds per stage, stats, files)."""
     from flowschema import usd_io
+    from gpu.executor import n_progressive_steps
     from gpu.outputs import write_outputs
+    from planner.progress import Progress
 
     if not 0.0 < progressive <= 1.0:
         raise MinwarpError(f"--progressive {progressive}: must be in (0, 1]")
@@ -144,19 +202,27 @@ def replay(plan_path, out_path, backend: str = "auto", progressive: float = 1.0,
     t = time.perf_counter()
     ldi, flow, plan, meta = usd_io.read_plan(plan_path)
     seconds["read"], t = time.perf_counter() - t, time.perf_counter()
-    executor = make_executor(backend)
+    steps = n_progressive_steps(plan.n_samples, progressive)
+    progress = Progress("replay", steps, log, unit="samples")
+    executor = make_executor(backend, on_sample=lambda state: progress.update(progress.done + 1))
+    predicted = predict_replay_seconds(plan, flow.n_layers, ldi.height, ldi.width, executor.name, progressive)
+    warning = slow_replay_warning(predicted, plan, executor.name, (ldi.width, ldi.height))
+    if warning:
+        log(warning)
     if executor.name == "cpu":  # numba compiles on the first call: timed apart from the replay
         from gpu.cpu import warmup
 
         warmup()
         seconds["compile"], t = time.perf_counter() - t, time.perf_counter()
     stats: dict = {}
+    progress.start = time.monotonic()
     try:
         images = executor.replay(ldi, flow, plan, progressive=progressive, stats=stats)
     finally:
         release = getattr(executor, "release", None)
         if release:
             release()
+    progress.close()
     seconds["replay"], t = time.perf_counter() - t, time.perf_counter()
     files = write_outputs(out_path, images, plan.outputs, premultiplied=True, metadata={
         "minwarp:plan": str(plan_path), "minwarp:backend": executor.name, "minwarp:samples": plan.n_samples,

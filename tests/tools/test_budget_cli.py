@@ -15,8 +15,9 @@ from tools.cli import main
 REPO = Path(__file__).resolve().parents[2]
 
 
-def dof_stage(path: Path) -> Path:
-    """A 40 x 40 quad 20 units in front of an f/2 camera focused at 10 (strong defocus)."""
+def dof_stage(path: Path, fstop: float = 2.0, near: float | None = None) -> Path:
+    """A 40 x 40 quad 20 units in front of a camera at ``fstop`` focused at 10 (strong defocus);
+    with ``near``, a second small quad that far in front of the camera (a near-clip object)."""
     stage = Usd.Stage.CreateNew(str(path))
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     cam = UsdGeom.Camera.Define(stage, "/World/Camera")
@@ -24,13 +25,16 @@ def dof_stage(path: Path) -> Path:
     cam.CreateFocalLengthAttr(35.0)
     cam.CreateHorizontalApertureAttr(36.0)
     cam.CreateVerticalApertureAttr(36.0)
-    cam.CreateFStopAttr(2.0)
+    cam.CreateFStopAttr(fstop)
     cam.CreateFocusDistanceAttr(10.0)
-    mesh = UsdGeom.Mesh.Define(stage, "/World/Quad")
-    mesh.CreatePointsAttr([Gf.Vec3f(*p) for p in [(-20, -20, 0), (20, -20, 0), (20, 20, 0), (-20, 20, 0)]])
-    mesh.CreateFaceVertexCountsAttr([4])
-    mesh.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
-    mesh.CreateDisplayColorAttr([Gf.Vec3f(0.2, 0.6, 0.9)])
+    cam.CreateClippingRangeAttr(Gf.Vec2f(1.0, 1000.0))
+    quads = [("/World/Quad", 20.0, 0.0)] + ([("/World/Near", 0.4 * near, 20.0 - near)] if near else [])
+    for prim, half, z in quads:
+        mesh = UsdGeom.Mesh.Define(stage, prim)
+        mesh.CreatePointsAttr([Gf.Vec3f(x * half, y * half, z) for x, y in [(-1, -1), (1, -1), (1, 1), (-1, 1)]])
+        mesh.CreateFaceVertexCountsAttr([4])
+        mesh.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+        mesh.CreateDisplayColorAttr([Gf.Vec3f(0.2, 0.6, 0.9)])
     stage.GetRootLayer().Save()
     return path
 
@@ -55,3 +59,66 @@ def test_render_max_samples_zero_raise_p_ends(tmp_path):
     lines = done.stderr.strip().splitlines()
     assert done.returncode == 2, done.stderr
     assert lines[-1].startswith("minwarp: --max-samples 0: must be >= 1"), lines
+
+
+@pytest.fixture(scope="module")
+def small_plan(tmp_path_factory):
+    """bouncing_cubes baked at 32 x 32, p = 0.3: 12 samples, tiles of 8 (a third skipped, four
+    clusters updating at different steps)."""
+    import examples
+    from tools.bake import BakeSettings, bake
+
+    root = tmp_path_factory.mktemp("budget")
+    scene = examples.SHOTS["bouncing_cubes"].author(root / "cubes" / "bouncing_cubes.usda")
+    plan_path = root / "cubes.plan.usdc"
+    bake(scene, plan_path, BakeSettings(res=(32, 32), shading="albedo", tile=8, clusters=4, p=0.3),
+         log=lambda m: None)
+    return plan_path
+
+
+def test_replay_work_counts_what_the_cpu_executor_searches(small_plan):
+    from flowschema import usd_io
+    from gpu.cpu import CpuExecutor
+    from planner.plan import replay_work
+
+    ldi, flow, plan, _ = usd_io.read_plan(small_plan)
+    stats: dict = {}
+    CpuExecutor().replay(ldi, flow, plan, stats=stats)
+    every, searched = replay_work(plan, flow.n_layers, ldi.height, ldi.width)
+    assert every == plan.n_samples * flow.n_layers * 32 * 32
+    assert plan.n_samples > 5 and 0 < searched < every
+    assert searched == stats["tiles_searched"] * 8 * 8 * flow.n_layers  # 32 = 4 whole tiles of 8
+
+
+def test_a_slow_replay_is_announced_before_it_starts_and_shows_progress(small_plan, tmp_path, monkeypatch):
+    import planner.progress
+    import tools.bake
+    from tools.bake import replay
+
+    monkeypatch.setattr(tools.bake, "SLOW_REPLAY_SECONDS", 0.0)  # this small plan counts as slow
+    monkeypatch.setattr(planner.progress, "QUIET_SECONDS", 0.0)
+    monkeypatch.setattr(planner.progress, "EVERY_SECONDS", 0.0)
+    lines: list[str] = []
+    replay(small_plan, tmp_path / "o.exr", "cpu", log=lines.append)
+    assert lines[0].startswith("minwarp: warning: the replay is predicted to take about "), lines
+    for flag in ("--p", "--effects", "--res", "--max-samples"):
+        assert flag in lines[0]
+    progress = [line for line in lines if line.startswith("minwarp: replay: ")]
+    assert progress and "left" in progress[0] and " in " in progress[-1]
+    assert lines[-1].startswith("replay: cpu")  # the summary comes last
+
+
+def test_near_clip_at_f05_with_raise_p_predicts_a_long_replay(tmp_path):
+    from flowschema import usd_io
+    from tools.bake import SLOW_REPLAY_SECONDS, BakeSettings, bake, predict_replay_seconds, slow_replay_warning
+
+    scene = dof_stage(tmp_path / "near.usda", fstop=0.5, near=1.5)
+    plan_path = tmp_path / "near.plan.usdc"
+    bake(scene, plan_path, BakeSettings(res=(32, 32), shading="albedo", raise_p=True, max_samples=30_000),
+         log=lambda m: None)
+    ldi, flow, plan, _ = usd_io.read_plan(plan_path)
+    predicted = predict_replay_seconds(plan, flow.n_layers, ldi.height, ldi.width, "cpu")
+    assert plan.n_samples > 10_000 and predicted > SLOW_REPLAY_SECONDS  # ~16 ms per step at least
+    warning = slow_replay_warning(predicted, plan, "cpu", (32, 32))
+    assert warning and "\n" not in warning and f"{plan.n_samples} samples" in warning
+    assert predict_replay_seconds(plan, flow.n_layers, 32, 32, "cpu", progressive=0.01) < 0.02 * predicted
