@@ -51,17 +51,22 @@ def default_kernel_scale(n_d: int) -> float:
 def factor_pilots(pilots: np.ndarray, poly_degree: int = 1, kernel_scale: float | None = None, hinges=()) -> CardinalBasis:
     """Factor the system of ``pilots`` (K, n_d): the paper's kernel scale, or a smaller one
     (halved until the condition number is at most :data:`MAX_CONDITION`)."""
+    from planner.bounds import single_threaded_blas
+
     n_d = pilots.shape[1]
     a = default_kernel_scale(max(n_d, 1)) if kernel_scale is None else float(kernel_scale)
     pts = np.asarray(pilots, np.float64)
-    if kernel_scale is None and pts.ndim == 2 and pts.shape[0] >= 1 and np.all(np.isfinite(pts)):
-        # the search costs one condition number (an SVD) per halving; the QR is done once, at the
-        # scale chosen (the same sequence of scales and the same basis as factoring at every step)
-        hinges = tuple((int(d), float(v)) for d, v in hinges)
-        system = pts[_distinct(pts, MERGE_DISTANCE)]
-        while np.linalg.cond(system_matrix(system, a, poly_degree, hinges)) > MAX_CONDITION and a > MIN_KERNEL_SCALE:
-            a *= 0.5
-    return CardinalBasis.factor(pilots, a, poly_degree, hinges=hinges)
+    # NumPy's BLAS on one thread: on busy cores its spinning workers made each SVD ~70x slower
+    with single_threaded_blas():
+        if kernel_scale is None and pts.ndim == 2 and pts.shape[0] >= 1 and np.all(np.isfinite(pts)):
+            # the search costs one condition number (an SVD) per halving; the QR is done once, at
+            # the scale chosen (the same sequence of scales and the same basis as factoring at every step)
+            hinges = tuple((int(d), float(v)) for d, v in hinges)
+            system = pts[_distinct(pts, MERGE_DISTANCE)]
+            while (np.linalg.cond(system_matrix(system, a, poly_degree, hinges)) > MAX_CONDITION
+                   and a > MIN_KERNEL_SCALE):
+                a *= 0.5
+        return CardinalBasis.factor(pilots, a, poly_degree, hinges=hinges)
 
 
 def time_kinks(shot, shutter: tuple[float, float], max_kinks: int = MAX_KINKS) -> tuple[float, ...]:
