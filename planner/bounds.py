@@ -30,7 +30,13 @@ Strategy (what makes 1024^2 x 4 layers take seconds on two cores):
    - the pixels within :data:`GLOBAL_BAND` of the global ``max L_d`` (at most
      ``global_pixels``), each from **every pilot** (the paper's "gradient ascent, starting at
      every pilot sample") and its ``starts`` best other candidates.
-   All trajectories advance together, vectorised; converged ones drop out.
+   All trajectories advance together, vectorised; converged ones drop out. With many pilots
+   (K + 1 > :data:`MAX_PILOT_STARTS`) the every-pilot starts are the :data:`MAX_PILOT_STARTS`
+   pilots of largest candidate speed at the pixel, and above :data:`CARDINAL_PILOTS` the
+   speed is evaluated from the pixel's RBF weights ``Mt @ w`` (O(n_d K) per evaluation instead
+   of O(n_d K^2)); trajectories run in batches of bounded memory (:data:`ASCENT_ELEMENTS`).
+   Measured at K = 256 on garden 32^2 (2 busy cores): 100 s before, 5-9 s now; K = 12 plans
+   are unchanged, byte for byte.
 3. **Second round.** The maxima found (up to :data:`EXTRA_CANDIDATES` distinct samples per
    dimension) are candidates of every pixel in a second BLAS pass: maximisers are shared by
    neighbouring pixels, and a pixel whose candidates missed its maximum (an edge midpoint

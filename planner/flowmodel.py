@@ -27,9 +27,10 @@ DEFAULT_PILOTS = 12
 #: in the side-car and read by every replayed sample's request pass) and the fit grow with K:
 #: 256 pilots hold 20x the default's data (at 1024^2 with 4 layers: 13 GB of float32).
 MAX_PILOTS = 256
-#: pilots whose exact flow is evaluated in the first batch; the rest follow in batches with a
-#: progress line when the first batch predicts a long stage (:mod:`planner.progress`)
-FIRST_PILOT_BATCH = 16
+#: pilots whose exact flow is evaluated in the first batch (the root and one more); the rest
+#: follow in one call, or in batches with progress lines when the first batch predicts a long
+#: stage (:mod:`planner.progress`; measured: ~1 s per pilot at 512^2 with 4 layers, ~4 s at 1024^2)
+FIRST_PILOT_BATCH = 2
 
 
 @dataclass

@@ -4,7 +4,9 @@ Stages, each timed (``Plan.planning_seconds``):
 
 1. ``bounds``: Eq. 2 bound ``b`` and per-tile bounds (:mod:`planner.bounds`);
 2. ``budget``: ``n_s`` from the grid of size 1/b; over ``max_samples`` it is an error naming
-   what to change, or, with ``raise_p``, ``p`` grows until it fits (with a warning);
+   what to change, or, with ``raise_p``, ``p`` grows until it fits (with a warning). The search
+   is bounded: a budget below :func:`fewest_samples` (no p reaches it) is refused at once, and
+   after :data:`MAX_RAISE_STEPS` steps it is an error; ``max_samples < 1`` is refused first;
 3. ``sampling``: correlated multi-jittered grid, root included (:mod:`planner.sampling`);
 4. ``graph`` / ``tree`` / ``connection`` / ``linearize`` / ``stack`` (:mod:`planner.tree`);
 5. ``tiling``: flow AABBs, inverse-flow tile bounds, skipped tiles, k-means clusters and

@@ -39,16 +39,25 @@ def dof_stage(path: Path, fstop: float = 2.0, near: float | None = None) -> Path
     return path
 
 
-@pytest.mark.parametrize("verb, extra", [("bake", ["--max-samples", "-5"]), ("bake", ["--max-samples", "0"]),
-                                         ("render", ["--max-samples", "-5", "--raise-p"])])
-def test_max_samples_below_one_is_one_line(tmp_path, capsys, verb, extra):
+@pytest.mark.parametrize("verb, extra, says", [
+    ("bake", ["--max-samples", "-5"], "--max-samples -5: must be >= 1"),
+    ("bake", ["--max-samples", "0"], "--max-samples 0: must be >= 1"),
+    ("render", ["--max-samples", "-5", "--raise-p"], "--max-samples -5: must be >= 1"),
+    ("render", ["--pilots", "1000"], "--pilots 1000: at most 256"),  # was: > 5 min in flow and bounds
+    ("flow", ["--pilots", "1000"], "--pilots 1000: at most 256"),
+])
+def test_bad_budgets_are_one_line_before_any_work(tmp_path, capsys, verb, extra, says):
+    import time
+
     scene = dof_stage(tmp_path / "s.usda")
     out = tmp_path / ("o.exr" if verb == "render" else "o.usdc")
+    t = time.perf_counter()
     rc = main([verb, str(scene), "--res", "32x32", "--shading", "albedo", "-o", str(out)] + extra)
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1, err
-    assert err[0].startswith(f"minwarp: --max-samples {extra[1]}: must be >= 1"), err
+    assert err[0].startswith(f"minwarp: {says}"), err
     assert not list(tmp_path.glob("o.*"))
+    assert time.perf_counter() - t < 10.0  # refused before the shot is loaded
 
 
 def test_render_max_samples_zero_raise_p_ends(tmp_path):
