@@ -50,14 +50,14 @@ def test_rbf_weight_speed_is_the_cardinal_speed(kinks):
 
 
 def test_many_pilot_bound_is_fast_and_still_the_maximum():
-    m = many_pilot_model(200, 8, 8)
+    m = many_pilot_model(MAX_PILOTS, 8, 8)
     assert m.n_pilots - 1 > CARDINAL_PILOTS
     t = time.perf_counter()
     b = flow_bounds(m, tile=8)
     seconds = time.perf_counter() - t
-    # before: the every-pilot ascent (64 pairs x 203 starts, each evaluation O(K^2)) took ~30 s
-    # here alone (K^3 per pixel: 100 s at K = 256 on garden 32^2); now ~1 s
-    assert seconds < 15.0, seconds
+    # before: every pilot started an ascent whose evaluations cost O(K^2): 7.5 s at K = 200 on
+    # 2 busy cores (K^3 per pixel: ~16 s at 256); now 0.6-0.9 s
+    assert seconds < 6.0, seconds
     brute = brute_max_speed(m, n=800)
     assert np.all(b.b >= brute - 1e-6)
     assert np.all(b.b <= 1.05 * brute)
