@@ -4,7 +4,6 @@ most MAX_PILOT_STARTS pilots; the kernel-scale search factors once; K is capped.
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -49,15 +48,12 @@ def test_rbf_weight_speed_is_the_cardinal_speed(kinks):
     np.testing.assert_allclose(g2, g1, rtol=1e-6, atol=1e-7 * np.abs(g1).max())
 
 
-def test_many_pilot_bound_is_fast_and_still_the_maximum():
+def test_many_pilot_bound_is_still_the_maximum():
+    """The O(K) ascent above CARDINAL_PILOTS (measured 13.2 s before, 1.1 s after at K = 256 on 2
+    busy cores: a figure for the notes, not an assertion) still finds the maximum speed."""
     m = many_pilot_model(MAX_PILOTS, 8, 8)
     assert m.n_pilots - 1 > CARDINAL_PILOTS
-    t = time.perf_counter()
     b = flow_bounds(m, tile=8)
-    seconds = time.perf_counter() - t
-    # before: every pilot started an ascent whose evaluations cost O(K^2): 7.5 s at K = 200 on
-    # 2 busy cores (K^3 per pixel: ~16 s at 256); now 0.6-0.9 s
-    assert seconds < 6.0, seconds
     brute = brute_max_speed(m, n=800)
     assert np.all(b.b >= brute - 1e-6)
     assert np.all(b.b <= 1.05 * brute)

@@ -46,18 +46,21 @@ def dof_stage(path: Path, fstop: float = 2.0, near: float | None = None) -> Path
     ("render", ["--pilots", "1000"], "--pilots 1000: at most 256"),  # was: > 5 min in flow and bounds
     ("flow", ["--pilots", "1000"], "--pilots 1000: at most 256"),
 ])
-def test_bad_budgets_are_one_line_before_any_work(tmp_path, capsys, verb, extra, says):
-    import time
+def test_bad_budgets_are_one_line_before_any_work(tmp_path, capsys, monkeypatch, verb, extra, says):
+    from tools.shot import Shot
 
     scene = dof_stage(tmp_path / "s.usda")
     out = tmp_path / ("o.exr" if verb == "render" else "o.usdc")
-    t = time.perf_counter()
+
+    def no_load(*args, **kwargs):
+        raise AssertionError("the shot was loaded before the budget was checked")
+
+    monkeypatch.setattr(Shot, "open", no_load)
     rc = main([verb, str(scene), "--res", "32x32", "--shading", "albedo", "-o", str(out)] + extra)
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1, err
     assert err[0].startswith(f"minwarp: {says}"), err
     assert not list(tmp_path.glob("o.*"))
-    assert time.perf_counter() - t < 10.0  # refused before the shot is loaded
 
 
 def test_render_max_samples_zero_raise_p_ends(tmp_path):
