@@ -551,6 +551,12 @@ def mutate_bytes(rng, data: bytes, file_kind: str) -> tuple[bytes, dict]:
     return bytes(b), d
 
 
+#: attributes where any value is a valid plan (value mutations leave them alone): the seed, free
+#: text, and the scene path, which the readers record but never open
+_FREE = {"minwarp:plan:seed", "minwarp:domain:skippedReasons", "minwarp:scene"}
+_ZERO_OK = {"minwarp:flow:polyDegree"}  # 0 is a valid degree
+_ANY_FINITE = {"minwarp:frame", "minwarp:timeCode"}  # any finite frame is valid (|frame| < 1e300)
+_ANY_POSITIVE = {"minwarp:flow:conditionNumber"}  # any condition number >= 0 (and NaN: "not known")
 _NUMERIC = ("int", "float", "double", "half", "uint", "int64", "uint64")
 
 
@@ -567,15 +573,23 @@ def mutate_value(rng, base: Base, work: Path) -> dict:
     attrs = base.attrs
 
     def pick(pred):
-        choices = [a for a in attrs if pred(a[2])]
+        choices = [a for a in attrs if pred(a[2]) and a[1] not in _FREE]
         prim_path, name, type_name = choices[int(rng.integers(0, len(choices)))]
         d.update(prim=prim_path, attr=name, type=type_name)
         return layer.GetAttributeAtPath(f"{prim_path}.{name}"), type_name
 
-    def bad_number(type_name):
+    def bad_number(type_name, element=False):
+        """A value no plan can hold in attribute d["attr"] (never one a valid plan could carry)."""
+        name = d["attr"]
         if type_name.startswith(("int", "uint")):
-            return int(rng.choice([-1, 0, -2**31, 2**31 - 1, 7, 1 << 20]))
-        return float(rng.choice([math.nan, math.inf, -math.inf, 1e308, -1e308, 1e38, -1.0, 0.0, -0.0, 5e-324]))
+            if element:  # indices, counts, 0/1 flags: -1 is valid in tileClusters, 0..n in most
+                return int(rng.choice([-2, -2**31, 2**31 - 1, 1 << 20]))
+            return int(rng.choice([-1, -2**31, 2**31 - 1, 1 << 20, 7] + ([0] if name not in _ZERO_OK else [])))
+        if name in _ANY_FINITE:
+            return float(rng.choice([math.nan, math.inf, -math.inf, 1e308, -1e308]))
+        if name in _ANY_POSITIVE:
+            return float(rng.choice([-1.0, -math.inf, -1e308]))
+        return float(rng.choice([math.nan, math.inf, -math.inf, 1e308, -1e308, -1.0] + ([] if element else [0.0])))
 
     if op == "number":
         spec, t = pick(lambda t: t.split("[")[0] in _NUMERIC and not t.endswith("[]"))
@@ -590,19 +604,19 @@ def mutate_value(rng, base: Base, work: Path) -> dict:
             i = int(rng.integers(0, len(arr)))
             elem_t = t[:-2]
             if elem_t == "double2":
-                arr[i] = (bad_number("double"), arr[i][1])
+                arr[i] = (bad_number("double", True), arr[i][1])
             else:
-                arr[i] = bad_number(elem_t)
+                arr[i] = bad_number(elem_t, True)
             spec.default = type(v)(arr)
             d.update(index=i, value=repr(arr[i]))
         elif not t.endswith("[]"):
-            value = bad_number(t)
+            value = bad_number(t, True)
             vec = list(v)
             vec[int(rng.integers(0, len(vec)))] = value
             spec.default = type(v)(*vec)
             d.update(value=repr(value))
         else:
-            spec.default = type(v)([bad_number(t[:-2])] if t[:-2] != "double2" else [])
+            spec.default = type(v)([bad_number(t[:-2], True)] if t[:-2] != "double2" else [])
             d.update(value="one bad element into an empty array")
     elif op == "array_length":
         spec, t = pick(lambda t: t.endswith("[]"))
@@ -638,7 +652,7 @@ def mutate_value(rng, base: Base, work: Path) -> dict:
         spec.ClearDefaultValue()
     elif op == "string":
         spec, t = pick(lambda t: t in ("string", "token", "string[]", "token[]"))
-        bad = str(rng.choice(["", " ", "surface:99", "shadow:0:-1", "surface:01", "layer9", "flow", "plan",
+        bad = "" if d["attr"] == "minwarp:outputs:names" else str(rng.choice(["", " ", "surface:99", "shadow:0:-1", "surface:01", "layer9", "flow", "plan",
                               "\u00e9\u4e2d", "x" * 5000, "nan", "-1", "../../etc/passwd", "{not json", "null",
                               "/World/Nowhere", "half\x00"]))
         if t.endswith("[]"):
@@ -658,7 +672,7 @@ def mutate_value(rng, base: Base, work: Path) -> dict:
             spec.default = bad
         d["value"] = repr(bad)[:40]
     elif op == "asset":
-        spec, t = pick(lambda t: t == "asset")
+        spec, t = pick(lambda t: t == "asset")  # side-car paths (minwarp:scene is only recorded)
         choices = ["./plan.flow.exr", "./plan.ldi.exr", "./plan.usdc", "./other.ldi.exr", "./other.flow.exr",
                    "", "./missing.exr", "/dev/null", "/dev/zero", "./", "../plan.ldi.exr", "./shot.usda",
                    str(base.other.with_name("other.ldi.exr")), str(base.other.with_name("other.flow.exr"))]
@@ -860,6 +874,16 @@ def _frame_of(tb) -> tuple[str | None, str | None]:
     return top, inner
 
 
+def _reader_frame(tb) -> str | None:
+    """The innermost flowschema/ frame: the reader line that let the exception through."""
+    found = None
+    for f in traceback.extract_tb(tb):
+        path = os.path.abspath(f.filename)
+        if path.startswith(str(REPO / "flowschema")):
+            found = f"{os.path.relpath(path, REPO)}:{f.lineno} in {f.name}"
+    return found
+
+
 class _Capture:
     """Capture file descriptors 1 and 2 (and sys.stdout / sys.stderr) into files during a ``with``."""
 
@@ -888,7 +912,7 @@ class _Capture:
 def _exception(err: BaseException) -> dict:
     top, inner = _frame_of(err.__traceback__)
     return {"class": "traceback", "type": type(err).__name__, "message": str(err)[:300], "top": top,
-            "inner": inner}
+            "reader": _reader_frame(err.__traceback__), "inner": inner}
 
 
 def _api_probe(name, fn, layer, ldi_path, work: Path, base: Base, mutation: dict) -> dict:
@@ -998,6 +1022,7 @@ def run_child(seed: int, index: int, base: Base, work: Path, replay: bool) -> No
     code = 0
     try:
         os.setpgid(0, 0)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
         fault = open(work / ".fault.txt", "w")
         faulthandler.enable(file=fault, all_threads=False)
         stage = os.open(work / ".stage", os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
@@ -1053,8 +1078,10 @@ def _signature(outcome: dict) -> str:
     msg = re.sub(r"(/[\w.\-\[\]]+)+", "PATH", msg)
     msg = re.sub(r"0x[0-9a-fA-F]+|-?\d+(\.\d+)?(e[+-]?\d+)?", "N", msg)
     msg = re.sub(r"'[^']{40,}'", "'...'", msg)
-    parts = [outcome["class"], outcome.get("type", ""), outcome.get("top") or outcome.get("inner") or "",
-             msg[:160]]
+    where = outcome.get("top") or outcome.get("inner") or ""
+    if outcome.get("reader") and outcome["reader"] != where:
+        where += f" (via {outcome['reader']})"
+    parts = [outcome["class"], outcome.get("type", ""), where, msg[:160]]
     if outcome["class"] in ("wrong_success", "silent_change"):
         parts.append(";".join(p.split(":")[0][:60] for p in outcome.get("problems", [])))
     return " | ".join(p for p in parts if p)
@@ -1120,6 +1147,11 @@ def run(inputs: int, seed: int, out: Path, jobs: int = 2, replay_every: int = 10
     }
     kept = out / "examples"
     running: dict[int, tuple[int, Path, float]] = {}
+
+    def stop(signum, frame):  # SIGTERM (and SIGINT, ignored in background jobs) end the run cleanly
+        raise SystemExit(f"fuzz_readers: stopped by signal {signum}")
+
+    signal.signal(signal.SIGTERM, stop)
     done = 0
     t_run = time.perf_counter()
     last_log = t_run
