@@ -95,6 +95,8 @@ class Base:
     ldi_info_text: list  # normalised `minwarp info` lines of the LDI side-car
     attrs: list  # [(prim path, attribute name, type name)] authored in the layer
     usda: str  # the layer as usda text
+    other_ldi: dict | None = None  # read_ldi of the other plan's LDI side-car (a valid file on its own)
+    other_ldi_info_text: list | None = None
 
 
 def make_base(folder: Path, shot: str = "garden") -> Base:
@@ -145,6 +147,8 @@ def make_base(folder: Path, shot: str = "garden") -> Base:
     other = _normalise("read_ldi", _p_read_ldi(None, folder / "other.ldi.exr"))
     if first_difference(other, ref["read_ldi"]) is None:
         raise SystemExit("fuzz_readers: the other plan's LDI equals this one's: a swap would test nothing")
+    base.other_ldi = other
+    base.other_ldi_info_text = _info_lines(folder, folder / "other.ldi.exr")
     return base
 
 
@@ -189,7 +193,8 @@ def _normalise_info_text(text: str, folder: Path) -> list:
     for line in text.splitlines():
         if line.startswith(_INFO_DROP):
             continue
-        lines.append(re.sub(r"'file_bytes': \d+", "'file_bytes': N", line.replace(str(folder), "DIR")))
+        line = re.sub(r"'file_bytes': \d+", "'file_bytes': N", line.replace(str(folder), "DIR"))
+        lines.append(re.sub(r"^(  - name=[^,]*), reason=.*$", r"\1, reason=...", line))  # free text
     return lines
 
 
@@ -252,19 +257,30 @@ def _normalise(probe: str, result):
     on the mutant's folder (file, resolved scene path), the file size or the timings side-car."""
 
     def meta(d):
-        return {k: v for k, v in d.items() if k not in _META_DROP}
+        out = {k: v for k, v in d.items() if k not in _META_DROP}
+        if isinstance(out.get("skipped_dimensions"), list):  # the reasons are free text for people
+            out["skipped_dimensions"] = [{k: v for k, v in x.items() if k != "reason"} if isinstance(x, dict) else x
+                                         for x in out["skipped_dimensions"]]
+        return out
 
     def obj(o, drop=()):
         return {f.name: getattr(o, f.name) for f in dataclasses.fields(o) if f.name not in drop}
 
     if probe == "info":
         return meta(result)
+    def flow_obj(o, drop=()):  # a FlowModel or Plan; the domain's skip reasons are free text
+        out = obj(o, drop)
+        dom = obj(out["domain"])
+        dom["skipped"] = tuple(x[0] if isinstance(x, tuple) and x else x for x in dom["skipped"])  # names only
+        out["domain"] = dom
+        return out
+
     if probe == "read_flow":
         ldi, flow, m = result
-        return {"ldi": obj(ldi, ("scene_path",)), "flow": obj(flow), "meta": meta(m)}
+        return {"ldi": obj(ldi, ("scene_path",)), "flow": flow_obj(flow), "meta": meta(m)}
     if probe == "read_plan":
         ldi, flow, plan, m = result
-        return {"ldi": obj(ldi, ("scene_path",)), "flow": obj(flow), "plan": obj(plan, ("planning_seconds",)),
+        return {"ldi": obj(ldi, ("scene_path",)), "flow": flow_obj(flow), "plan": flow_obj(plan, ("planning_seconds",)),
                 "meta": meta(m)}
     return obj(result)
 
@@ -687,7 +703,11 @@ def mutate_value(rng, base: Base, work: Path) -> dict:
         plan = layer.GetPrimAtPath("/MinwarpPlan")
         apis = list(plan.GetInfo("apiSchemas").GetAddedOrExplicitItems()) if plan.HasInfo("apiSchemas") else []
         if how == "plan_type":
-            plan.typeName = str(rng.choice(["Xform", "", "MinwarpFlowModel_1", "MinwarpPlan_2"]))
+            type_name = str(rng.choice(["Xform", "", "MinwarpFlowModel_1", "MinwarpPlan_2"]))
+            if type_name:
+                plan.typeName = type_name
+            else:  # Sdf refuses an empty type name: a typeless prim has none authored
+                plan.ClearInfo("typeName")
         elif how == "flow_type":
             layer.GetPrimAtPath("/MinwarpPlan/FlowModel").typeName = str(rng.choice(["Scope", "MinwarpPlan_1"]))
         elif how == "delete_flow":
@@ -947,6 +967,8 @@ def _judge(name: str, result, base: Base, mutation: dict) -> dict:
         got, expect = _normalise(name, result), base.ref[name]
         if name == "info" and mutation.get("op") == "asset":  # info reports asset paths, opens no side-car
             got, expect = _without_asset_paths(got), _without_asset_paths(expect)
+        if name == "read_ldi" and _foreign_ldi(mutation):  # another plan's LDI is a valid LDI on its own
+            expect = base.other_ldi
         diff = first_difference(got, expect)
     except Exception as err:  # noqa: BLE001  (a result the comparison cannot even walk: not the original)
         diff = f"(uncomparable: {type(err).__name__}: {err})"
@@ -959,6 +981,10 @@ def _judge(name: str, result, base: Base, mutation: dict) -> dict:
     always_invalid = mutation["kind"] == "value"
     cls = "wrong_success" if problems or always_invalid else "silent_change"
     return {"class": cls, "difference": diff[:200], "problems": problems[:3]}
+
+
+def _foreign_ldi(mutation: dict) -> bool:
+    return mutation.get("op") == "foreign_file" and mutation.get("how") in ("other_ldi", "other_both")
 
 
 def _without_asset_paths(info: dict) -> dict:
@@ -992,6 +1018,8 @@ def _cli_probe(name: str, argv: list, work: Path, base: Base, mutation: dict) ->
     else:
         target = argv[1]
         expect = base.ldi_info_text if target.endswith(".exr") else base.info_text
+        if target.endswith(".exr") and _foreign_ldi(mutation):
+            expect = base.other_ldi_info_text
         got = _normalise_info_text(cap.out, work)
         if mutation.get("op") == "asset":  # info reports asset paths, opens no side-car
             got = [re.sub(r"file=[^,]*, ", "", x) for x in got]
@@ -1017,7 +1045,7 @@ def _replay_pixels(folder: Path) -> dict:
     return out
 
 
-def run_child(seed: int, index: int, base: Base, work: Path, replay: bool) -> None:
+def run_child(seed: int, index: int, base: Base, work: Path, replay: bool, timeout: float = 60.0) -> None:
     """Build mutant ``index``, run every probe, write ``work/.result.json``; never returns."""
     code = 0
     try:
@@ -1025,6 +1053,7 @@ def run_child(seed: int, index: int, base: Base, work: Path, replay: bool) -> No
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         fault = open(work / ".fault.txt", "w")
         faulthandler.enable(file=fault, all_threads=False)
+        faulthandler.dump_traceback_later(max(1.0, 0.9 * timeout - 1.0), file=fault)  # where a hang hangs
         stage = os.open(work / ".stage", os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
 
         def mark(text: str) -> None:
@@ -1165,7 +1194,7 @@ def run(inputs: int, seed: int, out: Path, jobs: int = 2, replay_every: int = 10
                 replay = replay_every > 0 and index % replay_every == 0
                 pid = os.fork()
                 if pid == 0:
-                    run_child(seed, index, base, work, replay)
+                    run_child(seed, index, base, work, replay, timeout)
                 try:
                     os.setpgid(pid, pid)  # also done by the child: whichever runs first
                 except (PermissionError, ProcessLookupError):
