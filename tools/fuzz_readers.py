@@ -1045,10 +1045,19 @@ def _replay_pixels(folder: Path) -> dict:
     return out
 
 
-def run_child(seed: int, index: int, base: Base, work: Path, replay: bool, timeout: float = 60.0) -> None:
-    """Build mutant ``index``, run every probe, write ``work/.result.json``; never returns."""
+def run_child(seed: int, index: int, base: Base, work: Path, replay: bool, timeout: float = 60.0,
+              memory_mb: int = 4096) -> None:
+    """Build mutant ``index``, run every probe, write ``work/.result.json``; never returns.
+
+    The child's address space may grow by ``memory_mb`` MiB past what it inherited: a mutant that
+    asks for a huge allocation gets a MemoryError (or the C++ equivalent), not the machine's memory."""
     code = 0
     try:
+        import resource
+
+        inherited = int(Path("/proc/self/statm").read_text().split()[0]) * os.sysconf("SC_PAGE_SIZE")
+        limit = inherited + memory_mb * (1 << 20)
+        resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
         os.setpgid(0, 0)
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         fault = open(work / ".fault.txt", "w")
@@ -1149,7 +1158,8 @@ def _fork_safe_numba() -> None:
 
 
 def run(inputs: int, seed: int, out: Path, jobs: int = 2, replay_every: int = 10, timeout: float = 60.0,
-        only: list[int] | None = None, keep: bool = False, shot: str = "garden", log=print) -> dict:
+        only: list[int] | None = None, keep: bool = False, shot: str = "garden", memory_mb: int = 4096,
+        log=print) -> dict:
     """Fuzz ``inputs`` mutants of seed ``seed`` (or the indices ``only``); returns the summary (also
     written to ``out/summary.json``)."""
     out = Path(out)
@@ -1171,7 +1181,7 @@ def run(inputs: int, seed: int, out: Path, jobs: int = 2, replay_every: int = 10
     indices = list(only) if only else list(range(inputs))
     summary = {
         "seed": seed, "inputs": len(indices), "shot": shot, "replay_every": replay_every, "timeout_s": timeout,
-        "jobs": jobs, "classes": {c: 0 for c in CLASSES}, "harness_errors": 0, "by_kind": {}, "by_probe": {},
+        "jobs": jobs, "memory_mb": memory_mb, "classes": {c: 0 for c in CLASSES}, "harness_errors": 0, "by_kind": {}, "by_probe": {},
         "groups": {}, "examples": {c: [] for c in BAD},
     }
     kept = out / "examples"
@@ -1194,7 +1204,7 @@ def run(inputs: int, seed: int, out: Path, jobs: int = 2, replay_every: int = 10
                 replay = replay_every > 0 and index % replay_every == 0
                 pid = os.fork()
                 if pid == 0:
-                    run_child(seed, index, base, work, replay, timeout)
+                    run_child(seed, index, base, work, replay, timeout, memory_mb)
                 try:
                     os.setpgid(pid, pid)  # also done by the child: whichever runs first
                 except (PermissionError, ProcessLookupError):
@@ -1326,10 +1336,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--only", default=None, help="comma list of mutant indices to rerun")
     p.add_argument("--keep", action="store_true", help="keep every mutant's files under OUT/mutants")
     p.add_argument("--shot", default="garden", help="example shot to bake (default garden)")
+    p.add_argument("--memory-mb", type=int, default=4096, help="address space a child may add (MiB, default 4096)")
     args = p.parse_args(argv)
     only = [int(v) for v in args.only.split(",")] if args.only else None
     summary = run(args.inputs, args.seed, args.out, args.jobs, args.replay_every, args.timeout, only, args.keep,
-                  args.shot)
+                  args.shot, args.memory_mb)
     print(table(summary))
     print(f"summary: {args.out / 'summary.json'}")
     return 0 if not any(summary["classes"][c] for c in BAD) else 1
