@@ -9,18 +9,14 @@ writes atomically (:mod:`flowschema.atomic`), so a reader never sees half a file
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
-import os
-import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import OpenEXR
 
 from flowschema.atomic import write_atomically
+from flowschema.captured import captured_output
 from usd_plugin.errors import MinwarpError
 
 COMPRESSION = {"zip": OpenEXR.ZIP_COMPRESSION, "none": OpenEXR.NO_COMPRESSION, "piz": OpenEXR.PIZ_COMPRESSION}
@@ -68,7 +64,7 @@ def read_parts(path) -> tuple[list[tuple[str, dict[str, np.ndarray]]], dict]:
         raise MinwarpError(f"{path}: is a folder, not an OpenEXR file")
     if not path.is_file():
         raise MinwarpError(f"{path}: no such file")
-    with _captured_output() as said:
+    with captured_output() as said:
         try:
             f = OpenEXR.File(str(path), separate_channels=True)
             parts = [(p.name(), {k: np.array(c.pixels) for k, c in p.channels.items()}) for p in f.parts]
@@ -89,32 +85,3 @@ def read_parts(path) -> tuple[list[tuple[str, dict[str, np.ndarray]]], dict]:
     if not isinstance(meta, dict):
         raise MinwarpError(f"{path}: 'minwarp:metadata' is a {type(meta).__name__}, not a JSON object")
     return parts, meta
-
-
-@contextlib.contextmanager
-def _captured_output():
-    """Capture what C++ and Python print on stdout / stderr inside the block.
-
-    Yields a callable returning the captured lines. File descriptors 1 and 2 are redirected
-    to a temporary file (OpenEXR writes there from C++), and ``sys.stdout`` / ``sys.stderr``
-    with them (the binding's Python-level warnings).
-    """
-    sys.stdout.flush()
-    sys.stderr.flush()
-    with tempfile.TemporaryFile(mode="w+b") as sink:
-        saved = [os.dup(1), os.dup(2)]
-        lines: list[str] = []
-        try:
-            os.dup2(sink.fileno(), 1)
-            os.dup2(sink.fileno(), 2)
-            py = io.StringIO()
-            with contextlib.redirect_stdout(py), contextlib.redirect_stderr(py):
-                yield lambda: lines
-        finally:
-            os.dup2(saved[0], 1)
-            os.dup2(saved[1], 2)
-            for fd in saved:
-                os.close(fd)
-            sink.seek(0)
-            lines.extend(py.getvalue().splitlines() if "py" in locals() else [])
-            lines.extend(sink.read().decode("utf-8", "replace").splitlines())

@@ -44,19 +44,47 @@ def schema_value(prim, name: str, where: str, missing: str = "is not authored"):
 
 
 def check_schema_types(prim, where: str) -> None:
-    """MinwarpError for the first authored attribute of ``prim`` whose type is not its schema's.
+    """MinwarpError for the first authored attribute of ``prim`` that is not what its schema says.
 
-    The type is the one *authored* (the strongest spec's ``typeName``): ``UsdAttribute.GetTypeName``
-    reports the schema's type even when the layer says otherwise, and ``Get`` then returns the
-    authored value of the other type.
+    Three ways a layer can disagree with the schema, each checked:
+
+    - the *authored* type (the strongest spec's ``typeName``) is another one:
+      ``UsdAttribute.GetTypeName`` reports the schema's type even then, and ``Get`` returns the
+      authored value of the other type;
+    - the value held is of another type than the spec claims (a corrupt crate entry), or there
+      is none;
+    - the attribute has time samples: every plan attribute is a single default value.
     """
+    from pxr import Sdf
+
     definition = prim.GetPrimDefinition()
     for attr in prim.GetAuthoredAttributes():
         declared = definition.GetAttributeDefinition(attr.GetName())
+        if not declared:
+            continue
+        what = f"{where}: {prim.GetPath()}.{attr.GetName()}"
+        expected = declared.GetTypeName()
         specs = attr.GetPropertyStack()
-        if declared and specs and specs[0].typeName != declared.GetTypeName():
-            raise MinwarpError(f"{where}: {prim.GetPath()}.{attr.GetName()} is a {specs[0].typeName}, "
-                               f"the schema says {declared.GetTypeName()}")
+        if specs and specs[0].typeName != expected:
+            raise MinwarpError(f"{what} is a {specs[0].typeName}, the schema says {expected}")
+        if attr.GetNumTimeSamples():
+            raise MinwarpError(f"{what} has time samples; plan attributes hold one default value")
+        value = attr.Get()
+        if value is None:
+            raise MinwarpError(f"{what} has no readable value")
+        if not _holds(value, expected, Sdf):
+            raise MinwarpError(f"{what} holds a {type(value).__name__}, the schema says {expected}")
+
+
+def _holds(value, expected, Sdf) -> bool:
+    """Whether a value read from USD is of the declared ``Sdf.ValueTypeName`` (Python hands back
+    ``str`` for token and string, ``float`` for half, float and double)."""
+    if isinstance(value, str):
+        return expected in (Sdf.ValueTypeNames.String, Sdf.ValueTypeNames.Token)
+    if isinstance(value, float):
+        return expected in (Sdf.ValueTypeNames.Half, Sdf.ValueTypeNames.Float, Sdf.ValueTypeNames.Double)
+    held = Sdf.GetValueTypeNameForValue(value)
+    return bool(held) and held.type == expected.type
 
 
 def finite_or_error(values: np.ndarray, where: str, what: str) -> np.ndarray:

@@ -65,6 +65,7 @@ from pathlib import Path
 import numpy as np
 
 from flowschema import atomic, exr_io
+from flowschema.captured import captured_output
 from flowschema.domain import SampleDomain
 from flowschema.flow import FlowModel
 from flowschema.ldi import Ldi
@@ -124,10 +125,11 @@ def write_flow(path, ldi: Ldi, flow: FlowModel, scene_path, precision: str = "ha
     ldi_name, flow_name = f"{stem}.ldi.exr", f"{stem}.flow.exr"
     ldi_rel = dataclasses.replace(ldi, scene_path=scene_rel)
     ldi_parts, flow_parts = ldi_rel.exr_parts(), _flow_parts(flow, weights)
-    cid = content_id(ldi_parts, flow_parts)
-    ldi_meta = {**ldi_rel.metadata(), CONTENT_ID: cid}
+    ldi_meta = ldi_rel.metadata()
     flow_meta = {"format": FLOW_SIDE_CAR_FORMAT, "version": reg.SCHEMA_VERSION, "pilots": flow.n_pilots,
-                 "precision": precision, "layer_sources": list(flow.layer_sources), CONTENT_ID: cid}
+                 "precision": precision, "layer_sources": list(flow.layer_sources)}
+    cid = content_id((ldi_parts, ldi_meta), (flow_parts, flow_meta))
+    ldi_meta[CONTENT_ID] = flow_meta[CONTENT_ID] = cid
     writers = []
     if plan is not None:
         timings = json.dumps(plan.planning_seconds, sort_keys=True, indent=1)
@@ -188,16 +190,20 @@ def _flow_parts(flow: FlowModel, weights: np.ndarray) -> list:
     return parts
 
 
-def content_id(*part_lists) -> str:
-    """32 hex digits of SHA-256 over every part name, channel name, dtype, shape and pixel of the
-    side-cars, in order: the id that ties a plan layer to the side-cars written with it.
+def content_id(*side_cars: tuple[list, dict]) -> str:
+    """32 hex digits of SHA-256 over each side-car ``(parts, metadata)``: its header metadata
+    (JSON, sorted keys, without the scene path, which is relative to wherever the layer is) and
+    every part name, channel name, dtype, shape and pixel, in order: the id that ties a plan layer
+    to the side-cars written with it.
 
     Two plans of the same shot with different settings (or any changed pixel) get different
     ids; a side-car copied in from another plan is then one clear line instead of a silently
     wrong image. SHA-256 runs at ~0.7 GB/s here (hardware SHA): ~1 s for a 1-megapixel plan.
     """
     digest = hashlib.sha256()
-    for parts in part_lists:
+    for parts, metadata in side_cars:
+        header = {k: v for k, v in metadata.items() if k not in ("scene_path", CONTENT_ID)}
+        digest.update(json.dumps(header, sort_keys=True, default=str).encode() + b"\0")
         for name, channels in parts:
             digest.update(name.encode() + b"\0")
             for cname, arr in channels.items():
@@ -406,10 +412,13 @@ def _open_plan(path):
         raise MinwarpError(f"{path}: is a folder, not a plan layer")
     if not path.is_file():
         raise MinwarpError(f"{path}: no such file")
-    try:
-        stage = Usd.Stage.Open(str(path), Usd.Stage.LoadNone)
-    except Tf.ErrorException as err:
-        raise MinwarpError(f"{path}: not a readable USD layer ({tf_error_message(err)})") from None
+    with captured_output():  # usda parser and crate warnings: the checks below say what is wrong
+        try:
+            stage, error = Usd.Stage.Open(str(path), Usd.Stage.LoadNone), None
+        except Tf.ErrorException as err:
+            stage, error = None, tf_error_message(err)
+    if error is not None:
+        raise MinwarpError(f"{path}: not a readable USD layer ({error})")
     plan = stage.GetDefaultPrim() or stage.GetPrimAtPath(PLAN_PATH)
     if not plan or plan.GetTypeName() != reg.PLAN_TYPE:
         what = f"{plan.GetPath()} is a {plan.GetTypeName() or 'typeless prim'!r}" if plan else "no default prim"
@@ -509,6 +518,10 @@ def _read_flow(path):
     if (ldi.layer_count, ldi.width, ldi.height) != (len(layers), w, h):
         raise MinwarpError(f"{path}: LDI side-car holds {ldi.layer_count} layers of {ldi.width}x{ldi.height}, "
                            f"the layer promises {len(layers)} of {w}x{h}")
+    if (ldi.frame, ldi.time, ldi.camera.prim_path) != (meta["frame"], meta["time_code"], meta["camera"]):
+        raise MinwarpError(f"{path}: LDI side-car {ldi_file} is of frame {ldi.frame} (time {ldi.time}, camera "
+                           f"{ldi.camera.prim_path}), the layer's of frame {meta['frame']} (time {meta['time_code']}, "
+                           f"camera {meta['camera']})")
     ldi = dataclasses.replace(ldi, scene_path=meta["scene_path"])
     _check_layer_sources(meta["flow_layers"], ldi.layer_count, len(ldi.light_paths),
                          f"{path}: {model.GetPath()}.minwarp:flow:layerSources")
@@ -518,11 +531,14 @@ def _read_flow(path):
 
 def _read_side_car(resolved: str, read):
     """``read(local_path)`` on a side-car, messages naming the resolved asset instead of a temp copy."""
-    with asset_as_file(resolved) as local:
-        try:
-            return read(local)
-        except MinwarpError as err:
-            raise MinwarpError(str(err).replace(local, resolved)) from None
+    try:
+        with asset_as_file(resolved) as local:
+            try:
+                return read(local)
+            except MinwarpError as err:
+                raise MinwarpError(str(err).replace(local, resolved)) from None
+    except OSError as err:
+        raise MinwarpError(f"{resolved}: cannot read the side-car ({err.strerror or err})") from None
 
 
 def _check_content_id(path, plan, side_car: str, side_meta: dict) -> None:
@@ -600,7 +616,7 @@ def _read_flow_model(path, plan, model, meta, hw) -> FlowModel:
 
 @_one_line_usd_errors
 def info(path) -> dict:
-    """What a plan layer holds, from the USD layer alone (side-cars are not opened); JSON-ready.
+    """What a plan layer holds, from the USD layer alone (side-cars must exist but are not opened); JSON-ready.
 
     Keys: ``file, schema_version, contents, scene, scene_path, camera, frame, time_code,
     resolution [w, h], domain [{name, lo, hi}], skipped_dimensions [{name, reason}], n_pilots,
@@ -610,6 +626,9 @@ def info(path) -> dict:
     """
     _, plan, model = _open_plan(path)
     out = _info(path, plan, model)
+    for name in ldi_layer_names(plan):  # a layer whose side-cars are gone is no plan to describe
+        _side_car(plan, f"{reg.LDI_LAYER_PREFIX}:{name}:file", path)
+    _side_car(model, "minwarp:flow:file", path)
     _check_digest(path, plan, model)
     return out
 

@@ -59,9 +59,10 @@ def read_asset_bytes(resolved_path: str) -> bytes:
     from pxr import Ar
 
     asset = Ar.GetResolver().OpenAsset(Ar.ResolvedPath(str(resolved_path)))
-    if asset is None:
+    buffer = asset.GetBuffer() if asset is not None else None
+    if buffer is None:
         raise OSError(f"cannot open asset {resolved_path}")
-    return bytes(asset.GetBuffer())
+    return bytes(buffer)
 
 
 @contextlib.contextmanager
