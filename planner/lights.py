@@ -109,6 +109,115 @@ def irradiance(sample: LightSample, position: np.ndarray, normal: np.ndarray):
     return e[:, None] * radiance[None, :], to_light, dist
 
 
+#: Gauss-Legendre nodes per axis of the parameter square where the whole light is above a
+#: surface's horizon (a smooth integrand): on Bouncing Cubes' floor 4 x 4 is within 2e-5 of an
+#: 8 x 8 rule (the centre sample alone is 3 % off)
+AREA_GAUSS_NODES = 4
+#: midpoint samples per axis where the horizon cuts the light (the integrand has a kink):
+#: 16 x 16 is within 0.5 % of a 64 x 64 rule on Bouncing Cubes' pink front face, which sees a
+#: fifth of the softbox
+AREA_HORIZON_SAMPLES = 8
+
+
+def area_irradiance(light: Light, position: np.ndarray, normal: np.ndarray,
+                    scene_centre: np.ndarray) -> tuple[np.ndarray, LightSample]:
+    """Unshadowed irradiance of a whole area light, and where its light comes from.
+
+    The mean over the parameter square [-1, 1]^2 of the sample irradiance times the sample's
+    weight: the expectation of what the distribution samples ``(light_u, light_v)`` receive
+    without occluders (for a rect light the form-factor irradiance). Unlike the centre sample's
+    irradiance it is not zero where the light's centre lies below a surface's horizon while part
+    of the light does not (a face turned just away from the centre, the soft terminator of a
+    curved surface). Quadrature: :data:`AREA_GAUSS_NODES` Gauss-Legendre nodes per axis where
+    the light's bounding sphere (cone, for a distant light) lies wholly above the tangent plane,
+    :data:`AREA_HORIZON_SAMPLES` midpoints per axis where it may not (the clipped cosine has a
+    kink there), 0 where it lies wholly below.
+
+    position, normal: (m, 3) float64 world space (normal facing the viewer). Returns
+    (irradiance (m, 3) float64 linear RGB, centroid): ``centroid`` is a :class:`LightSample`
+    with one point (or, for a distant light, one unit direction towards the light) per surface
+    point, the irradiance-weighted mean of the light samples that reach it: it lies on the lit
+    part of the light (a convex set: the light's plane, or cone, cut by the surface's tangent
+    plane), so a shadow ray towards it tests the light that actually shines there. Where no
+    sample reaches the point the centroid is the light's centre and the irradiance 0.
+    """
+    m = position.shape[0]
+    centre = sample_light(light, 0.0, 0.0, scene_centre)
+    distant = centre.direction is not None
+    point0 = (centre.direction if distant else centre.position)[0]
+    if distant:  # elevation of the cone's axis against the cone's half-angle
+        reach = np.sin(min(np.radians(light.angle) * 0.5, 0.5 * np.pi))
+        height = normal @ point0
+    else:  # height of the light's centre over the tangent plane against the light's radius
+        corners = sample_light(light, np.array([-1.0, 1.0, -1.0, 1.0, 0.0, 0.0]),
+                               np.array([-1.0, -1.0, 1.0, 1.0, -1.0, 1.0]), scene_centre).position
+        reach = float(np.max(np.linalg.norm(corners - point0, axis=-1))) * (1.0 + 1e-9)
+        height = np.einsum("ij,ij->i", point0 - position, normal)
+    smooth = height > reach
+    cut = ~smooth & (height >= -reach)
+    scalar = np.zeros(m)
+    mean = np.broadcast_to(point0, (m, 3)).copy()
+    g, gw = np.polynomial.legendre.leggauss(AREA_GAUSS_NODES)
+    k = AREA_HORIZON_SAMPLES
+    mid = (np.arange(k) + 0.5) / k * 2.0 - 1.0
+    for sel, nodes, weights in ((smooth, g, gw / 2.0), (cut, mid, np.full(k, 1.0 / k))):
+        u, v = (a.reshape(-1) for a in np.meshgrid(nodes, nodes, indexing="ij"))
+        wuv = np.outer(weights, weights).reshape(-1)
+        samples = sample_light(light, u, v, scene_centre)
+        wuv = wuv * np.broadcast_to(np.asarray(samples.weight, np.float64), wuv.shape)
+        idx = np.nonzero(sel)[0]
+        for chunk in np.array_split(idx, max(1, -(-idx.size * u.size // _QUADRATURE_BLOCK))):
+            if chunk.size:
+                scalar[chunk], mean[chunk] = _quadrature(samples, wuv, position[chunk], normal[chunk], point0)
+    total = scalar[:, None] * np.asarray(centre.radiance, np.float64)[None, :]
+    if distant:
+        mean /= np.linalg.norm(mean, axis=-1, keepdims=True)
+        return total, LightSample(None, mean, None, centre.area, centre.radiance)
+    return total, LightSample(mean, None, centre.normal, centre.area, centre.radiance)
+
+
+#: (points x light samples) per block of :func:`_quadrature`: its 512 kB float64 temporaries
+#: stay in cache (blocks of 1 << 20 ran 3x slower)
+_QUADRATURE_BLOCK = 1 << 16
+
+
+def _quadrature(samples: LightSample, wuv: np.ndarray, position: np.ndarray, normal: np.ndarray, point0):
+    """Weighted sum over S light samples of the irradiance per unit radiance at m points.
+
+    samples: S points (or directions) of one light; wuv (S,) quadrature weight times sampling
+    weight; position, normal (m, 3). The same ``radiance x cos x area / d^2`` as
+    :func:`irradiance`, written as (m, S) products: ``n . (l - p)`` and ``|l - p|^2`` are matrix
+    products, and for a planar light ``-(l - p) . n_l`` is one number per point. Returns
+    (irradiance per unit radiance (m,), irradiance-weighted mean sample point or direction
+    (m, 3), ``point0`` where no sample reaches a point).
+    """
+    if samples.direction is not None:
+        d = samples.direction  # (S, 3) unit, towards the light
+        e = np.clip(normal @ d.T, 0.0, None) * wuv
+        point = d
+    else:  # relative to the light's centre: no cancellation far from the origin
+        point = samples.position - point0  # (S, 3)
+        q = position - point0  # (m, 3)
+        ns = normal @ point.T - np.einsum("ij,ij->i", normal, q)[:, None]  # n . (l - p)
+        dist2 = np.maximum(np.einsum("ij,ij->i", point, point)[None, :] - 2.0 * (q @ point.T)
+                           + np.einsum("ij,ij->i", q, q)[:, None], 1e-300)
+        e = np.clip(ns, 0.0, None) / dist2
+        if samples.normal is None:  # isotropic (sphere): cos_s area / d^2
+            e /= np.sqrt(dist2)
+        else:  # cos_s cos_l area / d^2 with cos_l d = -(l - p) . n_l
+            nl = (q @ samples.normal)[:, None] - (point @ samples.normal)[None, :]
+            e *= np.clip(nl, 0.0, None) / dist2
+        e *= samples.area * wuv
+    mass = e.sum(axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(mass[:, None] > 0.0, (e @ point) / mass[:, None], 0.0)
+    if samples.direction is None:
+        mean = mean + point0
+    else:
+        mean = np.where(mass[:, None] > 0.0, mean, point0)
+    return mass, mean
+
+
 def elliptical_disk(u, v) -> tuple[np.ndarray, np.ndarray]:
     """Smooth map of the square [-1, 1]^2 onto the unit disk (Fong 2015, elliptical grid mapping)."""
     u = np.asarray(u, np.float64)

@@ -6,6 +6,16 @@ separate channels so that shadow flow can warp visibility on its own; the LDI re
 ground-truth ray tracer both shade through :func:`shade`, so they agree by construction.
 Mode ``albedo`` (no lights) makes radiance = albedo, for comparisons of geometry and camera alone.
 
+At the root sample (``light_uv`` None) an area light's ``E_l`` is the irradiance of the *whole*
+light (:func:`planner.lights.area_irradiance`), not of its centre: the executors keep ``E_l``
+fixed and move only visibility over the light samples (the paper's decoupling of shading from
+visibility, §6.4), so the mean of their samples is ``E_l * mean(w_l V'_l)``, exact where
+nothing occludes. With the centre's irradiance a face that the light's centre does not reach
+but the rest of the light does (Bouncing Cubes: the pink cube's front face, 5 cm in front of
+the softbox centre) has ``E_l = 0`` and stays black in every warped sample. ``V_l`` stays the
+centre's visibility where the centre lights the point (the occluders of shadow flow are seen
+from the centre); where it does not, it is the visibility of the lit part's centroid.
+
 Precision: float64 throughout; results are stored float32.
 """
 
@@ -145,8 +155,9 @@ def shade(
     """Shade n surface points with ray-traced visibility.
 
     position, normal (outward), view_dir (camera → point): (n, 3) float64 world space.
-    light_uv: (n, 2) light samples in [-1, 1]^2 for area lights, None for their centres (the
-    root sample: sampling weight 1).
+    light_uv: (n, 2) light samples in [-1, 1]^2 for area lights, None for the root sample
+    (sampling weight 1): visibility of the centre (or, below its horizon, of the lit part's
+    centroid) and the irradiance of the whole light (module docstring).
     dome_xi: (n, k, 2) uniform [0, 1) numbers for k cosine-weighted dome rays per point, None
     for no dome visibility rays (visibility 1).
     """
@@ -169,6 +180,16 @@ def shade(
         irr[:, li] = e
         if light_uv is not None:
             weight[:, li] = sample.weight
+        elif light.is_area:
+            # root sample of an area light: the whole light's irradiance (module docstring);
+            # the shadow ray goes to the centre where the centre lights the point, else to the
+            # centroid of the part of the light that does (the centre is below its horizon)
+            irr[:, li], towards = lightlib.area_irradiance(light, position, facing, centre)
+            _, to_mean, dist_mean = lightlib.irradiance(towards, position, facing)
+            below = ~np.any(e > 0.0, axis=-1)
+            to_light = np.where(below[:, None], to_mean, to_light)
+            dist = np.where(below, dist_mean, dist)
+            e = irr[:, li]
         lit = np.nonzero(np.any(e > 0.0, axis=-1))[0]
         vis[:, li] = 0.0
         if lit.size:
