@@ -5,7 +5,9 @@ All surfaces along each primary pinhole ray are found front to back with embree
 (:meth:`planner.raytrace.RayScene.all_hits`), clipped to the camera's clippingRange (depths
 outside [near, far] are not seen, :meth:`planner.camera.ThinLensCamera.clip_distances`); each
 layer is shaded with :func:`planner.shading.shade` and stored float32. Layers that end up empty
-are dropped.
+are dropped. An area light's irradiance channel is that of the whole light (the executors keep
+it and move only visibility over the light samples), its visibility that of the centre
+(:mod:`planner.shading`).
 """
 
 from __future__ import annotations

@@ -54,7 +54,8 @@ jumps to another edge and ``x'`` follows the old one. On Bouncing Cubes at 128 x
 six samples at the light's corners and edges, the moved boundary is 0.19 px off on average
 (95 % within 1.0 px, worst 1.6 px, all at such events), against 1.1 px for not moving the
 shadow (tests/planner/test_shadow_flow.py). Attached
-shadows (back faces, irradiance 0) are not moved: they belong to irradiance, not visibility.
+shadows (irradiance 0: the whole light below the horizon) are not moved: they belong to
+irradiance, not visibility.
 
 Units: world space in scene units, screen in pixels (x right, y down), depth ``-z_camera`` in
 scene units; float64. Pixels empty on the layer are NaN.

@@ -96,7 +96,7 @@ def test_the_warped_face_is_lit_like_the_reference(scene, tmp_path):
     face = _front_face(render_ldi(shot.snapshot(effects.root_time), RES, RES, 1, "albedo", shot.frame))
     render = read_rgba(tmp_path / "r.exr")[face][:, :3]
     ref = read_rgba(tmp_path / "ref.exr")[face][:, :3]
-    assert ref.mean() > 0.01  # the reference shows the face lit (measured 0.02)
-    # per pixel within 10 % of the reference's face mean (the reference's own noise at 64 spp
-    # and the one-sample LDI); the centre's irradiance gave 0 everywhere
+    assert ref.mean() > 0.02  # the reference shows the face lit (measured 0.052)
+    # mean |error| within 10 % of the reference's face mean (measured 2.7 %: the reference's own
+    # noise at 64 spp); with the centre's irradiance in the LDI the face was 0 everywhere
     assert np.abs(render - ref).mean() < 0.1 * ref.mean(), (render.mean(axis=0), ref.mean(axis=0))
