@@ -9,6 +9,7 @@ writes atomically (:mod:`flowschema.atomic`), so a reader never sees half a file
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -30,7 +31,7 @@ def write_parts(path, parts: list[tuple[str, dict[str, np.ndarray]]], metadata: 
 
 def encode_parts(path, parts: list[tuple[str, dict[str, np.ndarray]]], metadata: dict, compression="zip") -> None:
     """:func:`write_parts`'s file, written in place at ``path``; MinwarpError when OpenEXR fails."""
-    meta = json.dumps(metadata, sort_keys=True)
+    meta = json.dumps({**metadata, HEADER_DIGEST: _header_digest(metadata)}, sort_keys=True)
     exr_parts = []
     for name, channels in parts:
         header = {
@@ -78,10 +79,25 @@ def read_parts(path) -> tuple[list[tuple[str, dict[str, np.ndarray]]], dict]:
         raise MinwarpError(f"{path}: not a readable OpenEXR file ({detail[:200]})")
     if raw is None:
         raise MinwarpError(f"{path}: no 'minwarp:metadata' attribute: not written by minwarp")
+    if not isinstance(raw, (str, bytes)):  # a corrupt attribute type reads as OpenEXR's OpaqueAttribute
+        raise MinwarpError(f"{path}: 'minwarp:metadata' is a {type(raw).__name__}, not text")
     try:
         meta = json.loads(raw)
     except ValueError as err:
         raise MinwarpError(f"{path}: 'minwarp:metadata' is not JSON ({err})") from None
     if not isinstance(meta, dict):
         raise MinwarpError(f"{path}: 'minwarp:metadata' is a {type(meta).__name__}, not a JSON object")
+    stored = meta.pop(HEADER_DIGEST, None)
+    if stored is not None and stored != _header_digest(meta):
+        raise MinwarpError(f"{path}: 'minwarp:metadata' does not match its digest: the header is corrupt")
     return parts, meta
+
+
+HEADER_DIGEST = "minwarp:headerDigest"
+"""Key of the metadata's own digest in ``minwarp:metadata``: pixels are guarded by the ZIP
+stream's checksum, the JSON header by this (a flipped digit in a camera matrix still parses)."""
+
+
+def _header_digest(metadata: dict) -> str:
+    text = json.dumps(metadata, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]

@@ -18,7 +18,7 @@ albedo.R, .G, .B          FLOAT    diffuse albedo, linear
 objectId                  UINT     object id + 1 (0 = empty); ids index ``object_paths``
 primId                    UINT     triangle index within the object
 bary.u, bary.v            FLOAT    barycentrics: p = (1-u-v) p0 + u p1 + v p2
-light<i>.E.R, .G, .B      FLOAT    light i's unshadowed irradiance at its root sample
+light<i>.E.R, .G, .B      FLOAT    light i's unshadowed irradiance (an area light: the whole light's)
 light<i>.V                FLOAT    light i's visibility in [0, 1]
 ========================  =======  =====================================================
 

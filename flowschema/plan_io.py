@@ -177,7 +177,12 @@ def read_plan_prim(prim, domain: SampleDomain, resolution: tuple[int, int], wher
         raise MinwarpError(f"{where}: {prim.GetPath()}.minwarp:plan:aggregation:values has {values.size} values "
                            f"for {indices.size} indices")
     names, kinds = list(get("minwarp:outputs:names")), list(get("minwarp:outputs:kinds"))
-    params = [json.loads(p) for p in get("minwarp:outputs:params")]
+    try:
+        params = [json.loads(p) for p in get("minwarp:outputs:params")]
+    except ValueError as err:
+        raise MinwarpError(f"{where}: {prim.GetPath()}.minwarp:outputs:params holds text that is not JSON ({err})") from None
+    if not all(isinstance(p, dict) for p in params):
+        raise MinwarpError(f"{where}: {prim.GetPath()}.minwarp:outputs:params must hold JSON objects")
     stages = list(get("minwarp:plan:stages"))
     seconds = get("minwarp:plan:stageSeconds", np.float64)
     parent = np.concatenate([[-1], arrays["minwarp:plan:treeParent"]]).astype(np.int32)

@@ -214,7 +214,7 @@ def content_id(*side_cars: tuple[list, dict]) -> str:
 
 
 def values_digest(*prims) -> str:
-    """32 hex digits of SHA-256 over every authored attribute of ``prims``: name, authored type
+    """32 hex digits of SHA-256 over the applied API schemas and every authored attribute of ``prims``: name, authored type
     and value (arrays as their bytes; asset paths only as present, since a usdz package rewrites
     them), in name order.
 
@@ -227,6 +227,7 @@ def values_digest(*prims) -> str:
     digest = hashlib.sha256()
     for prim in prims:
         digest.update(str(prim.GetPath()).encode() + b"\0")
+        digest.update(" ".join(prim.GetAppliedSchemas()).encode() + b"\0")  # the LDI layers
         for attr in sorted(prim.GetAuthoredAttributes(), key=lambda a: a.GetName()):
             specs = attr.GetPropertyStack()
             type_name = str(specs[0].typeName) if specs else str(attr.GetTypeName())
