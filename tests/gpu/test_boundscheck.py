@@ -14,6 +14,13 @@ every kernel is compiled serial (``parallel=False``: ``prange`` is ``range``), u
 makes exactly the accesses of the parallel one. The child first proves that the check is live
 (a probe kernel that reads one past the end must raise), then reports every (case, executor)
 as JSON, and which kernels were compiled, so that a kernel no case reaches fails the test.
+The parent then replays the same cases with the ordinary (parallel, cached) kernels and asserts
+the serial child's images bit for bit, so a parfor that lowers differently from its serial form
+cannot hide behind the serial check.
+
+The GL runtime is checked in the same cases by a fast test: every storage buffer is allocated
+longer, with a sentinel tail that a store past the buffer's end would overwrite (Mesa llvmpipe
+drops such stores silently, a GPU need not).
 
 Cases (sizes in pixels, H x W): the executors' warm-up cases; a two-layer square over a
 background at a size that is not a multiple of any tile (13 x 19); the environment and shadow
@@ -167,8 +174,9 @@ def _executors():
     return out
 
 
-def child_main() -> None:
-    """Run in the child (see the module docstring); prints one JSON object on the last line."""
+def child_main(images_path: str) -> None:
+    """Run in the child (see the module docstring); prints one JSON object on the last line and
+    saves every output image to ``images_path`` (npz, keys ``case|executor|output``)."""
     import importlib
     import traceback
 
@@ -190,10 +198,12 @@ def child_main() -> None:
         report["probe"] = f"IndexError: {err}"
 
     modules = [importlib.import_module(m) for m in KERNEL_MODULES]
+    saved = {}
     for case, ldi, flow, plan in _cases():
         for name, executor in _executors():
             try:
                 images = executor.replay(ldi, flow, plan)
+                saved.update({f"{case}|{name}|{out}": img for out, img in images.items()})
                 finite = all(bool(np.all(np.isfinite(img))) for img in images.values())
                 report["results"].append({"case": case, "executor": name, "ok": True, "finite": finite})
             except Exception as err:  # noqa: BLE001 - reported to the parent, which fails the test
@@ -204,6 +214,7 @@ def child_main() -> None:
             if isinstance(obj, numba.core.registry.CPUDispatcher) and obj.py_func.__module__ == mod.__name__:
                 if not obj.signatures and obj.targetoptions.get("inline", "never") != "always":
                     report["uncompiled"].append(f"{mod.__name__}.{attr}")
+    np.savez(images_path, **saved)
     print(json.dumps(report))
 
 
@@ -214,7 +225,8 @@ def child_main() -> None:
 def test_every_kernel_stays_in_bounds(tmp_path):
     env = dict(os.environ, NUMBA_BOUNDSCHECK="1", NUMBA_CACHE_DIR=str(tmp_path / "numba-cache"),
                PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
-    proc = subprocess.run([sys.executable, __file__], cwd=REPO, env=env, capture_output=True, text=True,
+    images = tmp_path / "serial.npz"
+    proc = subprocess.run([sys.executable, __file__, str(images)], cwd=REPO, env=env, capture_output=True, text=True,
                           timeout=1200)
     assert proc.returncode == 0, f"child died ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
     report = json.loads(proc.stdout.strip().splitlines()[-1])
@@ -226,6 +238,16 @@ def test_every_kernel_stays_in_bounds(tmp_path):
     assert len(report["results"]) == n_cases * n_executors and n_cases >= 13 and n_executors >= 11
     assert not report["uncompiled"], f"kernels no case reached: {report['uncompiled']}"
     assert all(r["finite"] for r in report["results"])
+    # the parallel kernels of this process (the ones users run) give the serial kernels' images
+    # bit for bit: a parfor that lowered differently from its serial form would show here
+    import numpy as np
+
+    serial = np.load(images)
+    executors = dict(_executors())
+    for case, ldi, flow, plan in _cases():
+        for name, executor in executors.items():
+            for out, img in executor.replay(ldi, flow, plan).items():
+                assert np.array_equal(img, serial[f"{case}|{name}|{out}"], equal_nan=True), f"{case} / {name} / {out}"
 
 
 # --- GL: dispatch sizes against buffer sizes -----------------------------------------------------
@@ -300,4 +322,4 @@ def test_gl_runtime_writes_stay_inside_its_buffers(gl_ctx, guarded_buffers, sear
 
 if __name__ == "__main__":
     sys.path.insert(0, str(REPO))
-    child_main()
+    child_main(sys.argv[1])
