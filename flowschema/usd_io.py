@@ -443,6 +443,10 @@ def _open_plan(path):
 def _check_digest(path, plan, model) -> None:
     """After every specific check has passed: MinwarpError when a value differs from the one
     written (:func:`values_digest`), which no range check can see."""
+    ours = plan.GetCustomData().get("minwarp")
+    if ours is not None and (not isinstance(ours, dict) or not set(ours) <= {"contentId", "digest"}):
+        raise MinwarpError(f"{path}: {plan.GetPath()} customData 'minwarp' is {ours!r}, not a content id and "
+                           f"digest: the file is corrupt")
     stored = plan.GetCustomDataByKey(DIGEST)
     if stored is not None and stored != values_digest(plan, model):
         raise MinwarpError(f"{path}: the layer's values do not match its digest ({DIGEST}): the file is corrupt "
