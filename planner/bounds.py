@@ -174,17 +174,18 @@ def _workers() -> int:
 
 
 def _in_threads(job, parts: list) -> list:
-    """``[job(part) for part in parts]`` on up to :func:`_workers` threads, each running its BLAS
-    single-threaded (NumPy releases the GIL in its loops and in BLAS)."""
+    """``[job(part) for part in parts]`` on up to :func:`_workers` threads with single-threaded
+    BLAS (NumPy releases the GIL in its loops and in BLAS).
+
+    The BLAS thread count is set once, by the calling thread, before the workers start, and
+    restored after they have all finished: NumPy's OpenBLAS applies the "per-thread" setting to
+    the whole process, so workers that each set and restored it changed it while another was
+    inside a BLAS call (the only thread-safety hazard found hunting the heap corruption of
+    issue 19; OpenBLAS does not promise that is safe)."""
     if len(parts) <= 1 or _workers() == 1:
         return [job(part) for part in parts]
-
-    def run(part):
-        with single_threaded_blas():
-            return job(part)
-
-    with ThreadPoolExecutor(min(_workers(), len(parts))) as pool:
-        return list(pool.map(run, parts))
+    with single_threaded_blas(), ThreadPoolExecutor(min(_workers(), len(parts))) as pool:
+        return list(pool.map(job, parts))
 
 
 def _split(n: int, parts: int, quantum: int = 1) -> list[tuple[int, int]]:
