@@ -60,6 +60,7 @@ import math
 import os
 import re
 import shutil
+import time
 from pathlib import Path
 
 import numpy as np
@@ -385,6 +386,63 @@ def package_usdz(layer_path, usdz_path=None) -> Path:
 
 
 # --- reading ------------------------------------------------------------------------------------
+
+PROBE_SECONDS = 120.0
+"""How long :func:`probe_layer` lets USD read a layer before it calls the layer unreadable."""
+PROBE_MEMORY = 4 << 30
+"""Bytes of address space :func:`probe_layer`'s child may add to what it inherited."""
+
+
+def probe_layer(path) -> None:
+    """Read the plan layer once in a forked child, so that a corrupt file which makes usd-core's
+    C++ crash (seen: SIGSEGV in ``UsdStage::Open`` on a .usdc with 24 bytes set to 0xFF), allocate
+    without end or hang is one MinwarpError line here instead of killing the command.
+
+    The child runs :func:`info` (the stage, every value, the digest) under an address-space limit
+    (:data:`PROBE_MEMORY` more than it inherited) and is killed after :data:`PROBE_SECONDS`. Any
+    ordinary error is left to the caller's own read, which reports it. Call it before threads are
+    started (the commands call it first): a forked child inherits no other thread. About 20-50 ms;
+    a no-op where ``os.fork`` does not exist.
+    """
+    import faulthandler
+    import resource
+    import signal
+
+    path = Path(path)
+    if not hasattr(os, "fork") or not path.is_file():
+        return
+    pid = os.fork()
+    if pid == 0:  # the child: no output, no cleanup handlers, just an exit status
+        try:
+            faulthandler.disable()  # a crash is the parent's to report, in one line
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, 1)
+            os.dup2(devnull, 2)
+            inherited = int(Path("/proc/self/statm").read_text().split()[0]) * os.sysconf("SC_PAGE_SIZE")
+            resource.setrlimit(resource.RLIMIT_AS, (inherited + PROBE_MEMORY, inherited + PROBE_MEMORY))
+            info(path)
+            os._exit(0)
+        except MemoryError:
+            os._exit(3)
+        except BaseException:  # noqa: BLE001 - the caller's read reports ordinary errors
+            os._exit(2)
+    deadline = time.monotonic() + PROBE_SECONDS
+    while True:
+        done, status = os.waitpid(pid, os.WNOHANG)
+        if done:
+            break
+        if time.monotonic() > deadline:
+            os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+            raise MinwarpError(f"{path}: USD did not finish reading this layer in {PROBE_SECONDS:.0f} s: "
+                               f"the file is corrupt")
+        time.sleep(0.005)
+    if os.WIFSIGNALED(status):
+        name = signal.Signals(os.WTERMSIG(status)).name
+        raise MinwarpError(f"{path}: usd-core crashed reading this layer ({name}): the file is corrupt")
+    if os.WEXITSTATUS(status) == 3:
+        raise MinwarpError(f"{path}: reading this layer needs more than {PROBE_MEMORY >> 30} GiB: the file is corrupt")
+
 
 def _one_line_usd_errors(read):
     """A public reader whose USD errors (``Tf.ErrorException``, e.g. a value the crate cannot

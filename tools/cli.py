@@ -206,6 +206,7 @@ def cmd_plan(args) -> int:
     if max_samples < 1:
         raise MinwarpError(f"--max-samples {max_samples}: must be >= 1")
     t0 = time.perf_counter()
+    usd_io.probe_layer(args.flow)
     ldi, flow, meta = usd_io.read_flow(args.flow)
     t1 = time.perf_counter()
     plan = make_plan(
@@ -251,7 +252,10 @@ def cmd_replay(args) -> int:
     """Execute a plan file and write its outputs (EXR + PNG previews)."""
     from tools.bake import replay
 
+    from flowschema.usd_io import probe_layer
+
     out = _output_path(args.output, (".exr",))
+    probe_layer(args.plan)
     replay(args.plan, out, args.backend, args.progressive, log=_log)
     return 0
 
@@ -340,6 +344,7 @@ def describe_file(path: Path) -> dict:
         }
     from flowschema import usd_io
 
+    usd_io.probe_layer(path)
     return usd_io.info(path)
 
 

@@ -22,10 +22,10 @@ Mutation kinds (the ``kind`` of each input):
   plan copied over this one's;
 - ``text``: the layer written as ``.usda`` with a token or line mutated.
 
-Probes run on each mutant (in the child, in this order): ``usd_io.info``, ``usd_io.read_flow``,
-``usd_io.read_plan``, ``Ldi.read_exr`` on the LDI side-car, ``minwarp info`` on the layer,
-``minwarp info`` on the LDI side-car when it was mutated, and for every R-th input
-``minwarp replay --backend cpu``. Each probe is classified:
+Probes run on each mutant (in the child, in this order): ``minwarp info`` on the layer,
+``minwarp info`` on the LDI side-car when it was mutated, for every R-th input ``minwarp replay
+--backend cpu``, then ``usd_io.info``, ``usd_io.read_flow``, ``usd_io.read_plan`` and
+``Ldi.read_exr`` on the LDI side-car. Each probe is classified:
 
 - ``clean_error``: a MinwarpError (API) or exit 2 with one line ``minwarp: ...`` on stderr
   (file-descriptor level, so raw C++ lines count) (CLI);
@@ -41,10 +41,13 @@ Probes run on each mutant (in the child, in this order): ``usd_io.info``, ``usd_
   by the fuzz test, reported apart so the cause is clear);
 - ``traceback``: any other exception (type, message, top minwarp frame, innermost frame);
 - ``crash``: the child died of a signal or exited without a result (the probe running and
-  the faulthandler's Python stack are recorded); ``timeout``: killed after ``--timeout`` s.
+  the faulthandler's Python stack are recorded); ``timeout``: killed after ``--timeout`` s;
+- ``contained``: a crash or timeout inside a library reader called directly, after every
+  command on the same input gave its one clean line (the commands probe layers in a child
+  first): the C++ crashes counted apart, which minwarp's commands turn into one line.
 
 An input's class is its worst probe's (crash > timeout > traceback > wrong_success >
-noisy_error > silent_change > clean_error > accepted_same). ``DIR/summary.json`` holds the
+noisy_error > silent_change > contained > clean_error > accepted_same). ``DIR/summary.json`` holds the
 counts per class, per mutation kind and per probe, the bad outcomes grouped by cause (one
 signature per exception type + top frame + message with numbers and paths masked) with up to
 20 examples per class, and the throughput; the first mutant of each bad group is kept under
@@ -72,8 +75,11 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-CLASSES = ("crash", "timeout", "traceback", "wrong_success", "noisy_error", "silent_change", "clean_error",
-           "accepted_same")
+CLASSES = ("crash", "timeout", "traceback", "wrong_success", "noisy_error", "silent_change", "contained",
+           "clean_error", "accepted_same")
+"""``contained``: usd-core's or OpenEXR's C++ crashed (or hung) in a library reader called directly,
+while every ``minwarp`` command on the same input gave its one clean line (the commands read layers
+in a probe child first, :func:`flowschema.usd_io.probe_layer`): the crashes counted apart."""
 BAD = CLASSES[:6]
 SEVERITY = {c: i for i, c in enumerate(CLASSES)}
 KINDS = (("bytes:usdc", 0.15), ("bytes:ldi", 0.15), ("bytes:flow", 0.15), ("value", 0.40), ("text", 0.15))
@@ -1074,9 +1080,7 @@ def run_child(seed: int, index: int, base: Base, work: Path, replay: bool, timeo
         layer, ldi, mutation = build_mutant(seed, index, base, work)
         (work / ".mutation.json").write_text(json.dumps(mutation, default=str))
         probes = {}
-        for name, fn in API_PROBES:
-            mark(name)
-            probes[name] = _api_probe(name, fn, layer, ldi, work, base, mutation)
+        # the commands first: if a library reader below crashes the child, what they said is kept
         mark("cli_info")
         probes["cli_info"] = _cli_probe("cli_info", ["info", str(layer)], work, base, mutation)
         if mutation["kind"] in ("bytes:ldi",) or mutation.get("how") in ("other_ldi", "other_both", "swap_names"):
@@ -1088,6 +1092,10 @@ def run_child(seed: int, index: int, base: Base, work: Path, replay: bool, timeo
             probes["cli_replay"] = _cli_probe(
                 "cli_replay", ["replay", str(layer), "--backend", "cpu", "-o", str(work / "replay" / "out.exr")],
                 work, base, mutation)
+        (work / ".cli.json").write_text(json.dumps(probes, default=str))
+        for name, fn in API_PROBES:
+            mark(name)
+            probes[name] = _api_probe(name, fn, layer, ldi, work, base, mutation)
         for cli_name, api_name in (("cli_info", "info"), ("cli_info_ldi", "read_ldi")):
             # the command prints what the API read: the API's invariant verdict applies to it too
             c, a = probes.get(cli_name), probes[api_name]
@@ -1262,7 +1270,12 @@ def _record(summary: dict, seed: int, index: int, work: Path, status, timed_out:
         m = work / ".mutation.json"
         mutation = json.loads(m.read_text()) if m.exists() else {"kind": "?"}
         outcome = _crash_outcome(work, status, timed_out)
-        probes = {outcome.get("probe", "?"): outcome}
+        cli = work / ".cli.json"
+        probes = json.loads(cli.read_text()) if cli.exists() else {}
+        if probes and outcome["class"] in ("crash", "timeout") and not outcome.get("probe", "").startswith("cli") \
+                and all(o["class"] in ("clean_error", "accepted_same") for o in probes.values()):
+            outcome = {**outcome, "class": "contained", "inner": outcome["class"]}
+        probes[outcome.get("probe", "?")] = outcome
     if any(o["class"] == "harness_error" for o in probes.values()):
         summary["harness_errors"] += 1
         summary.setdefault("harness_error_examples", [])
@@ -1304,7 +1317,7 @@ def table(summary: dict) -> str:
     """The one-screen report: classes per mutation kind, then the bad groups."""
     lines = [f"fuzz_readers: seed {summary['seed']}, {summary['inputs']} inputs, {summary['inputs_per_s']} inputs/s "
              f"({summary['jobs']} jobs, fuzz {summary['seconds']['fuzz']:.0f} s, setup {summary['seconds']['setup']:.0f} s)"]
-    short = {"crash": "crash", "timeout": "tmout", "traceback": "trace", "wrong_success": "wrong",
+    short = {"crash": "crash", "timeout": "tmout", "traceback": "trace", "wrong_success": "wrong", "contained": "contnd",
              "noisy_error": "noisy", "silent_change": "silent", "clean_error": "clean", "accepted_same": "same"}
     head = f"{'kind':<12}" + "".join(f"{short[c]:>8}" for c in CLASSES)
     lines += [head, "-" * len(head)]

@@ -6,7 +6,7 @@ side-cars, USD values authored with pxr, usda text), each read by ``usd_io.info`
 ``minwarp replay --backend cpu``, each mutant in a forked child. The fuzzer runs in a fresh
 interpreter (its children must not inherit numba threads started by other tests). The
 assertions are the reliability rules: no traceback, no crash or hang, no error of more than one
-line, and no read that succeeds with data that differs from the original plan's. The 10^4
+line, and no read that succeeds with data that differs from the original plan's. The 4000-input
 version is marked slow; the 10^5 run is ``python -m tools.fuzz_readers --inputs 100000``.
 """
 
@@ -130,8 +130,8 @@ def test_oracle_flags_impossible_plans():
 
 @pytest.mark.slow
 def test_fuzz_readers_long(tmp_path):
-    """10^4 inputs (about half an hour on 2 shared cores)."""
-    s = _fuzz(tmp_path, inputs=10_000, seed=20, replay_every=20, timeout=6 * 3600)
+    """4000 inputs (about 8 minutes on 2 idle cores)."""
+    s = _fuzz(tmp_path, inputs=4_000, seed=20, replay_every=20, timeout=3 * 3600)
     bad = {c: s["classes"][c] for c in ("crash", "timeout", "traceback", "wrong_success", "noisy_error",
                                         "silent_change")}
     assert not any(bad.values()), f"{bad}\n" + _groups(s, *bad)

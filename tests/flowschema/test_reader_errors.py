@@ -185,3 +185,37 @@ def test_a_changed_value_that_passes_every_range_check_is_caught_by_the_digest(p
     stage.GetRootLayer().Save()
     del stage
     assert main(["replay", str(plan), "--backend", "cpu", "-o", str(tmp_path / "o.exr")]) == 0
+
+
+DATA = Path(__file__).resolve().parents[1] / "data"
+
+
+def test_a_layer_that_crashes_usd_core_is_one_line(tmp_path, capsys):
+    """tests/data/usd_core_segfault.usdc (a fuzz mutant: 24 bytes of a plan .usdc set to 0xFF) kills
+    the process with SIGSEGV inside ``UsdStage::Open`` in usd-core 26.11; the commands read layers
+    in a probe child first, so it is one line (a usd-core that no longer crashes gives its own)."""
+    bad = tmp_path / "plan.usdc"
+    shutil.copy(DATA / "usd_core_segfault.usdc", bad)
+    for argv in (["info", str(bad)], ["replay", str(bad), "--backend", "cpu", "-o", str(tmp_path / "o.exr")],
+                 ["plan", str(bad), "-o", str(tmp_path / "q.usdc")]):
+        _one_line_error(capsys, argv, str(bad))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["plan.usdc"]
+
+
+def test_the_probe_turns_a_crash_a_hang_and_a_memory_blow_up_into_one_line(plans, monkeypatch):
+    import os
+    import signal
+    import time
+
+    monkeypatch.setattr(usd_io, "info", lambda path: os.kill(os.getpid(), signal.SIGSEGV))
+    with pytest.raises(MinwarpError, match=r"usd-core crashed reading this layer \(SIGSEGV\)"):
+        usd_io.probe_layer(plans[0])
+    monkeypatch.setattr(usd_io, "info", lambda path: bytearray(usd_io.PROBE_MEMORY + (1 << 30)))
+    with pytest.raises(MinwarpError, match="needs more than 4 GiB"):
+        usd_io.probe_layer(plans[0])
+    monkeypatch.setattr(usd_io, "PROBE_SECONDS", 0.5)
+    monkeypatch.setattr(usd_io, "info", lambda path: time.sleep(30))
+    with pytest.raises(MinwarpError, match="did not finish reading this layer in 0 s"):
+        usd_io.probe_layer(plans[0])
+    monkeypatch.undo()
+    usd_io.probe_layer(plans[0])  # a good layer passes
