@@ -63,13 +63,29 @@ class Ldi:
     object_paths: tuple[str, ...] = ()
     shading: str = "lit"
     scene_path: str = ""
-    extra: dict = field(default_factory=dict)  # JSON-able; "max_layers": the render's layer budget
+    extra: dict = field(default_factory=dict)  # JSON-able; "max_layers": the render's layer budget,
+    # "guard_band": pixels rendered beyond the frame on each side (planner.guard)
 
     @property
     def max_layers(self) -> int:
         """The most surfaces the render kept per ray (``extra["max_layers"]``; the layer count for
         an LDI that does not say). A pixel with fewer covered layers saw every surface on its ray."""
         return max(int(self.extra.get("max_layers", self.layer_count)), self.layer_count)
+
+    @property
+    def guard_band(self) -> int:
+        """Pixels this LDI extends beyond the output frame on each side (``extra["guard_band"]``,
+        0 when absent): the LDI is ``(W + 2 g) x (H + 2 g)`` for a ``W x H`` frame, frame pixel
+        ``(i, j)`` is LDI pixel ``(i + g, j + g)``, and ``camera`` is the widened camera
+        (:func:`planner.camera.widen_camera`). Executor images of this LDI are cropped by g on
+        every side before they are written (:func:`gpu.outputs.crop_guard_band`)."""
+        return int(self.extra.get("guard_band", 0))
+
+    @property
+    def frame_size(self) -> tuple[int, int]:
+        """(width, height) in pixels of the output frame: the LDI without its guard band."""
+        g = self.guard_band
+        return self.width - 2 * g, self.height - 2 * g
 
     @property
     def layer_count(self) -> int:
@@ -191,7 +207,16 @@ class Ldi:
         except (TypeError, ValueError, AttributeError) as err:
             raise MinwarpError(f"{where}: malformed LDI header ({' '.join(str(err).split())})") from None
         _check_finite(ldi, where)
+        _check_guard_band(ldi, where)
         return ldi
+
+
+def _check_guard_band(ldi: "Ldi", where: str) -> None:
+    """Refuse a guard band that is not a whole number of pixels >= 0 leaving a frame of >= 1 pixel."""
+    g = ldi.extra.get("guard_band", 0)
+    if isinstance(g, bool) or not isinstance(g, int) or g < 0 or min(ldi.frame_size) < 1:
+        raise MinwarpError(f"{where}: guard_band {g!r} is not a whole number of pixels >= 0 that leaves a frame "
+                           f"inside the {ldi.width}x{ldi.height} LDI")
 
 
 def _check_finite(ldi: "Ldi", where: str) -> None:

@@ -139,6 +139,30 @@ def write_outputs(path, images: dict[str, np.ndarray], outputs: tuple[OutputSpec
     return atomic.commit(jobs)
 
 
+def crop_guard_band(images: dict[str, np.ndarray], guard: int) -> dict[str, np.ndarray]:
+    """The frame of each executor image: ``{name: (H + 2 g, W + 2 g, C)}`` → ``{name: (H, W, C)}``.
+
+    The root LDI, its flow and the replay run on the frame widened by ``guard`` = g pixels on
+    every side (:mod:`planner.guard`, ``Ldi.guard_band``); this cuts the band off, pixels
+    unchanged (views of the input). Every consumer of executor images goes through it before
+    writing or comparing them with a reference of the frame (``tools.bake.replay``, the bench).
+    ``guard == 0`` returns ``images`` itself. MinwarpError when an image is not at least
+    ``2 g + 1`` pixels on each side.
+    """
+    g = int(guard)
+    if g == 0:
+        return images
+    if g < 0:
+        raise MinwarpError(f"guard band {guard}: must be >= 0 pixels")
+    out = {}
+    for name, image in images.items():
+        arr = np.asarray(image)
+        if arr.ndim < 2 or min(arr.shape[:2]) <= 2 * g:
+            raise MinwarpError(f"output '{name}': image shape {arr.shape} has no frame inside a {g} px guard band")
+        out[name] = arr[g:-g, g:-g]
+    return out
+
+
 def quilt_image(tiles: dict[tuple[int, int], np.ndarray], n: int, m: int) -> np.ndarray:
     """Tile ``{(i, j): (H, W, C)}`` into an (m H, n W, C) quilt: (i, j) at column i, row j from the
     bottom (bottom-left first, the Looking Glass order)."""

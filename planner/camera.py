@@ -19,6 +19,7 @@ All maths here is float64.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -165,6 +166,30 @@ class ThinLensCamera:
         """Screen coordinates of all pixel centres, row-major, (H*W,) float64 each."""
         ys, xs = np.mgrid[0 : self.height, 0 : self.width]
         return xs.ravel() + 0.5, ys.ravel() + 0.5
+
+
+def widen_camera(state: CameraState, width: int, height: int, guard: int | float) -> CameraState:
+    """``state`` with its film widened by ``guard`` pixels on each side of a ``width x height`` frame.
+
+    The widened camera images a ``(width + 2 guard) x (height + 2 guard)`` frame with the same
+    focal length, the same pixel pitch (``horizontal_aperture / width`` scene units per pixel)
+    and the same principal point (the aperture offsets, in scene units, are kept): the horizontal
+    aperture scales by ``(width + 2 guard) / width`` and the authored vertical one by
+    ``(height + 2 guard) / height`` (the vertical field of view follows the image aspect ratio,
+    :meth:`CameraState.vertical_aperture_for`, which then gives the same pitch). Frame pixel
+    ``(i, j)`` is pixel ``(i + guard, j + guard)`` of the widened image, ray for ray, so every
+    screen-space flow in pixels is the frame's shifted by ``guard``. ``guard`` may be fractional
+    (the guard-band probe's low-resolution film); 0 returns ``state`` itself.
+    """
+    if guard == 0:
+        return state
+    if guard < 0 or width < 1 or height < 1:
+        raise ValueError(f"widen_camera: guard {guard} px on a {width}x{height} frame")
+    return dataclasses.replace(
+        state,
+        horizontal_aperture=state.horizontal_aperture * (width + 2.0 * guard) / width,
+        vertical_aperture=state.vertical_aperture * (height + 2.0 * guard) / height,
+    )
 
 
 def _normalize(v: np.ndarray) -> np.ndarray:

@@ -8,6 +8,7 @@ benchmark.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -75,6 +76,7 @@ def build_flow(scene_path, settings: BakeSettings, views: str = "none", log=prin
     from planner.flow.compose import FlowContext
     from planner.flow.shadow import shadow_layers_needed
     from planner.flowmodel import build_flow_model, check_pilots
+    from planner.guard import choose_guard_band
     from planner.ldi import render_ldi
     from tools.shot import Shot
 
@@ -94,10 +96,16 @@ def build_flow(scene_path, settings: BakeSettings, views: str = "none", log=prin
     snap = shot.snapshot(effects.root_time)
     seconds["load"], t = time.perf_counter() - t, time.perf_counter()
     width, height = s.res
-    ldi = render_ldi(snap, width, height, s.layers, s.shading, shot.frame, str(scene_path), seed=s.seed)
-    seconds["shading"], t = time.perf_counter() - t, time.perf_counter()
-    baseline = s.baseline if s.baseline is not None else default_baseline(ldi.camera)
+    baseline = s.baseline if s.baseline is not None else default_baseline(snap.camera)
     ctx = FlowContext(shot, effects.shutter, baseline=(baseline, baseline))
+    guard = choose_guard_band(ctx, domain, snap, width, height, s.layers, shot.frame)  # planner.guard
+    log(guard.message())
+    seconds["guard"], t = time.perf_counter() - t, time.perf_counter()
+    ctx = dataclasses.replace(ctx, shot=shot.guarded(width, height, guard.pixels))
+    ldi = render_ldi(guard.widen(snap), *guard.extended, s.layers, s.shading, shot.frame, str(scene_path),
+                     seed=s.seed, ray_scene=guard.ray_scene)
+    ldi.extra["guard_band"] = guard.pixels
+    seconds["shading"], t = time.perf_counter() - t, time.perf_counter()
     shadows = shadow_layers_needed(ldi, domain) if effects.shadows else []
     model = build_flow_model(ldi, domain, ctx, s.pilots, shadow_layers=shadows, log=log).model
     seconds["flow"] = time.perf_counter() - t
@@ -193,7 +201,7 @@ def replay(plan_path, out_path, backend: str = "auto", progressive: float = 1.0,
     """Plan file → output images at ``out_path``; returns (seconds per stage, stats, files)."""
     from flowschema import usd_io
     from gpu.executor import n_progressive_steps
-    from gpu.outputs import write_outputs
+    from gpu.outputs import crop_guard_band, write_outputs
     from planner.progress import Progress
 
     if not 0.0 < progressive <= 1.0:
@@ -224,9 +232,10 @@ def replay(plan_path, out_path, backend: str = "auto", progressive: float = 1.0,
             release()
     progress.close()
     seconds["replay"], t = time.perf_counter() - t, time.perf_counter()
+    images = crop_guard_band(images, ldi.guard_band)  # the frame inside the LDI's guard band (planner.guard)
     files = write_outputs(out_path, images, plan.outputs, premultiplied=True, metadata={
         "minwarp:plan": str(plan_path), "minwarp:backend": executor.name, "minwarp:samples": plan.n_samples,
-        "minwarp:progressive": progressive,
+        "minwarp:progressive": progressive, "minwarp:guard_band": ldi.guard_band,
     })
     seconds["write"] = time.perf_counter() - t
     per = 1000.0 * seconds["replay"] / max(1, stats.get("steps", plan.n_samples))

@@ -27,6 +27,9 @@ class Shot:
     frame: float
     fstop: float | None = None
     focus_distance: float | None = None
+    #: (frame width, frame height, guard) in pixels: every camera this shot returns is widened by
+    #: ``guard`` pixels on each side of that frame (:func:`planner.camera.widen_camera`); None: the frame
+    guard_band: tuple[int, int, float] | None = None
 
     @classmethod
     def open(cls, path, camera=None, frame=None, fstop=None, focus_distance=None, strict=None) -> "Shot":
@@ -55,6 +58,17 @@ class Shot:
         snap = self.scene.snapshot(time, self.camera, base_time=self.frame if base_time is None else base_time)
         return dataclasses.replace(snap, camera=self._override(snap.camera))
 
+    def guarded(self, width: int, height: int, guard: float) -> "Shot":
+        """This shot seen through the camera widened by ``guard`` pixels on each side of a
+        ``width x height`` frame (what the root LDI and its flow are rendered with, see
+        :mod:`planner.guard`); ``guard == 0``: the shot itself."""
+        return self if guard == 0 else dataclasses.replace(self, guard_band=(int(width), int(height), guard))
+
+    def for_ldi(self, ldi) -> "Shot":
+        """This shot as the flow of ``ldi`` needs it: widened by the LDI's guard band
+        (``ldi.guard_band`` pixels around its ``ldi.frame_size`` frame)."""
+        return self.guarded(*ldi.frame_size, ldi.guard_band)
+
     def has_motion(self, t0: float, t1: float, camera: str | None = None) -> bool:
         return self.scene.has_motion(t0, t1, self.camera)
 
@@ -73,6 +87,10 @@ class Shot:
                 f"{cam.prim_path}: fStop {cam.f_stop} needs a focusDistance > 0 (got {cam.focus_distance}); "
                 "set --focus-distance"
             )
+        if self.guard_band is not None:
+            from planner.camera import widen_camera
+
+            cam = widen_camera(cam, *self.guard_band)
         return cam
 
 

@@ -14,10 +14,17 @@ DEFAULT_ALPHA = 0.003
 DEFAULT_BETA = 0.002
 
 
-def aberrate(screen: np.ndarray, width: int, height: int, wavelength: float, alpha=DEFAULT_ALPHA, beta=DEFAULT_BETA) -> np.ndarray:
-    """(n, 3) screen positions (pixels) + depth → the same after radial distortion at ``wavelength``."""
+def aberrate(screen: np.ndarray, width: int, height: int, wavelength: float, alpha=DEFAULT_ALPHA, beta=DEFAULT_BETA,
+             frame: tuple[float, float] | None = None) -> np.ndarray:
+    """(n, 3) screen positions (pixels) + depth → the same after radial distortion at ``wavelength``.
+
+    ``width x height`` is the image the positions are in; ``frame`` (default: the image) the
+    output frame centred in it, whose half diagonal is the unit of r: an image widened by a
+    guard band (:mod:`planner.guard`) is distorted as its frame is.
+    """
+    fw, fh = (width, height) if frame is None else frame
     c = np.array([0.5 * width, 0.5 * height])
-    half_diag = 0.5 * np.hypot(width, height)
+    half_diag = 0.5 * np.hypot(fw, fh)
     d = screen[:, :2] - c
     r = np.linalg.norm(d, axis=-1, keepdims=True) / half_diag
     out = screen.copy()

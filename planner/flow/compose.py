@@ -65,6 +65,6 @@ def exact_flow(ldi: Ldi, domain: SampleDomain, samples: np.ndarray, ctx: FlowCon
         view = (0.5 * v["view_u"] * ctx.baseline[0], 0.5 * v["view_v"] * ctx.baseline[1])
         screen = project(cam, world, v["lens_u"], v["lens_v"], view)
         if v["wavelength"] != 0.0:
-            screen = aberrate(screen, ldi.width, ldi.height, v["wavelength"])
+            screen = aberrate(screen, ldi.width, ldi.height, v["wavelength"], frame=ldi.frame_size)
         out[i, valid] = screen
     return out.reshape((samples.shape[0],) + ldi.depth.shape + (3,))

@@ -144,7 +144,7 @@ def shadow_flow(
             disp[pix[sil_in_pix[ok]]] = x_t[ok] - r_t[sil_in_pix[ok]]
             weight[pix[sil_in_pix[ok]]] = 1.0
             r_t = r_t + densify(disp.reshape(h, w, 3), weight.reshape(h, w), object_map).reshape(-1, 3)[pix]
-        return _camera_flow(snap, r_t, v, ctx, w, h)
+        return _camera_flow(snap, r_t, v, ctx, w, h, ldi.frame_size)
 
     f0 = project_sample(sample_values(domain, np.zeros(domain.n_d)))
     ys, xs = np.divmod(pix, w)
@@ -155,13 +155,15 @@ def shadow_flow(
     return out.reshape(samples.shape[0], h, w, 3), sil.reshape(h, w)
 
 
-def _camera_flow(snap: SceneSnapshot, world: np.ndarray, v: dict, ctx: FlowContext, w: int, h: int) -> np.ndarray:
-    """Camera, lens, view and aberration flow of world points (n, 3), as compose.exact_flow does."""
+def _camera_flow(snap: SceneSnapshot, world: np.ndarray, v: dict, ctx: FlowContext, w: int, h: int,
+                 frame: tuple[int, int] | None = None) -> np.ndarray:
+    """Camera, lens, view and aberration flow of world points (n, 3), as compose.exact_flow does
+    (``frame``: the output frame inside the w x h LDI, for the aberration's radius)."""
     cam = ThinLensCamera(snap.camera, w, h)
     view = (0.5 * v["view_u"] * ctx.baseline[0], 0.5 * v["view_v"] * ctx.baseline[1])
     screen = project(cam, world, v["lens_u"], v["lens_v"], view)
     if v["wavelength"] != 0.0:
-        screen = aberrate(screen, w, h, v["wavelength"])
+        screen = aberrate(screen, w, h, v["wavelength"], frame=frame)
     return screen
 
 

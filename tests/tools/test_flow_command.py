@@ -35,7 +35,10 @@ def test_static_shot_has_no_time_dimension_and_says_why(shots, tmp_path, capsys)
     skipped = {d["name"]: d["reason"] for d in info["skipped_dimensions"]}
     assert "time" in skipped and "no time dimension" in skipped["time"]
     assert "light_u" in skipped and "no area light" in skipped["light_u"]
-    assert info["n_pilots"] == 13 and info["resolution"] == [48, 48]
+    ldi = usd_io.read_flow(out)[0]  # the LDI is the frame widened by its guard band (lens blur at the border)
+    g = ldi.guard_band
+    assert g > 0 and ldi.frame_size == (48, 48)
+    assert info["n_pilots"] == 13 and info["resolution"] == [48 + 2 * g, 48 + 2 * g]
     assert len(info["ldi_layers"]) == 2
     assert info["schema_version"] == 1
 

@@ -77,7 +77,8 @@ def precision(run, n: int = 16, seed: int = 3) -> dict:
     rng = np.random.default_rng(seed)
     samples = rng.uniform(-1.0, 1.0, (n, model.domain.n_d))
     b = default_baseline(c["ldi"].camera)
-    err = model_error(model, c["ldi"], FlowContext(c["shot"], c["effects"].shutter, baseline=(b, b)), samples)
+    shot = c["shot"].for_ldi(c["ldi"])  # the camera of the LDI's guard band (planner.guard)
+    err = model_error(model, c["ldi"], FlowContext(shot, c["effects"].shutter, baseline=(b, b)), samples)
     return {"samples": n, "max_px_f64": err.max_px_f64, "mean_px_f64": err.mean_px_f64, "max_px_f32": err.max_px_f32,
             "mean_px_f32": err.mean_px_f32, "max_depth_rel_f64": err.max_depth_rel_f64,
             "max_motion_px": err.max_motion_px, "condition_number": err.condition_number}

@@ -177,6 +177,7 @@ def run_scene(scene: BenchScene, cfg: BenchConfig, log=print, gl_ctx=None) -> Sc
     from gpu.competitors.quadtree import QuadtreeWarp
     from gpu.competitors.splat import PointSplat
     from gpu.cpu import CpuExecutor
+    from gpu.outputs import crop_guard_band
     from planner.plan import make_plan
     from tools.bake import BakeSettings, build_flow
     from tools.reference import render_reference
@@ -215,7 +216,7 @@ def run_scene(scene: BenchScene, cfg: BenchConfig, log=print, gl_ctx=None) -> Sc
 
         def run_at(frac, e=executor):
             sec, out, st = timed(lambda s: e.replay(ldi, model, plan, progressive=frac, stats=s), cfg.repeats)
-            return sec, out["beauty"], st
+            return sec, crop_guard_band(out, ldi.guard_band)["beauty"], st  # the frame (planner.guard)
 
         if method == "minwarp":
             sec, img, st = run_at(1.0)
@@ -234,7 +235,8 @@ def run_scene(scene: BenchScene, cfg: BenchConfig, log=print, gl_ctx=None) -> Sc
     n_direct = min(plan.n_samples, cfg.direct_samples)
     sec, out, st = timed(lambda s: DirectSearch(premultiplied=True).replay(
         ldi, model, plan, progressive=n_direct / plan.n_samples, stats=s), 1)
-    row("direct", shared + sec * plan.n_samples / st["steps"], out["beauty"], extrapolated_from=st["steps"],
+    row("direct", shared + sec * plan.n_samples / st["steps"], crop_guard_band(out, ldi.guard_band)["beauty"],
+        extrapolated_from=st["steps"],
         search_radius_px=round(st["search_radius_px"], 2))
     run.per_sample["direct"] = {"total": 1e3 * sec / st["steps"],
                                 "search": st.get("search_ms_per_sample", float("nan"))}
@@ -275,6 +277,7 @@ def _gl_rows(run, cfg, ldi, model, plan, minwarp_fixed, shared, row, gl_ctx):
     """minwarp and point splatting in the same GL runtime (:class:`gpu.runtime.GlExecutor`, search
     ``occlusion`` and ``splat``): the same request, shading and aggregation passes, only the warp
     pass differs; rows with ``runtime: gl``, factors against the GL minwarp."""
+    from gpu.outputs import crop_guard_band
     from gpu.runtime import GlExecutor
 
     for method, search in (("minwarp", "occlusion"), ("point", "splat")):
@@ -287,7 +290,8 @@ def _gl_rows(run, cfg, ldi, model, plan, minwarp_fixed, shared, row, gl_ctx):
             sec, out, st = timed(lambda s: e.replay(ldi, model, plan, stats=s), reps)
         finally:
             e.release()
-        row(method, (minwarp_fixed if method == "minwarp" else shared) + sec, out["beauty"], runtime="gl",
+        row(method, (minwarp_fixed if method == "minwarp" else shared) + sec,
+            crop_guard_band(out, ldi.guard_band)["beauty"], runtime="gl",
             replay_s=sec, samples_used=plan.n_samples)
         run.per_sample[f"{method}_gl"] = {k[: -len("_ms_per_sample")]: v for k, v in st.items()
                                           if k.endswith("_ms_per_sample")}

@@ -25,6 +25,7 @@ FRACTIONS = (0.125, 0.25, 0.5, 1.0)
 def run_sweeps(run, cfg, log=print) -> dict:
     """{parameter: [{value, time_s, ssim, psnr, n_samples, ...}]} on the scene of ``run``."""
     from gpu.cpu import CpuExecutor
+    from gpu.outputs import crop_guard_band
     from planner.plan import make_plan
     from tools.bake import BakeSettings, build_flow
 
@@ -39,7 +40,8 @@ def run_sweeps(run, cfg, log=print) -> dict:
         planning = time.perf_counter() - t
         st = {}
         t = time.perf_counter()
-        img = CpuExecutor(premultiplied=True).replay(c["ldi"], model_, plan, stats=st)["beauty"]
+        img = crop_guard_band(CpuExecutor(premultiplied=True).replay(c["ldi"], model_, plan, stats=st),
+                              c["ldi"].guard_band)["beauty"]
         replay = time.perf_counter() - t
         ssim, psnr = ssim_psnr(img, ref)
         rec = {"value": value, "time_s": flow_seconds + planning + replay, "ssim": ssim, "psnr": psnr,
@@ -63,7 +65,8 @@ def run_sweeps(run, cfg, log=print) -> dict:
     for frac in FRACTIONS:
         st = {}
         t = time.perf_counter()
-        img = CpuExecutor(premultiplied=True).replay(c["ldi"], model, plan, progressive=frac, stats=st)["beauty"]
+        img = crop_guard_band(CpuExecutor(premultiplied=True).replay(c["ldi"], model, plan, progressive=frac, stats=st),
+                              c["ldi"].guard_band)["beauty"]
         replay = time.perf_counter() - t
         ssim, psnr = ssim_psnr(img, ref)
         out["samples"].append({"value": st["steps"], "fraction": frac, "time_s": flow_s + run.stages["planning"] + replay,
