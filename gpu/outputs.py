@@ -37,6 +37,12 @@ Layout
         ``PREFIX####SUFFIX`` → ``PREFIX<q>.####SUFFIX`` (a ``.`` is put between when the prefix
         does not end in ``.``, ``_`` or ``-``).
 
+Guard band
+    Executors return images of the LDI's extended frame, ``(H + 2 g) x (W + 2 g)`` for a
+    ``W x H`` frame (:mod:`planner.guard`); :func:`crop_guard_band` cuts them to the frame, and
+    every writer or comparison of executor images calls it first (``tools.bake.replay`` records
+    g as ``minwarp:guard_band``).
+
 Pixels and metadata
     EXR pixels are the input, bit for bit (float32). ``premultiplied`` says how the input RGB
     relates to alpha: the executors return straight RGB by default (alpha = coverage), so the

@@ -65,7 +65,8 @@ def _guard(path, res=(32, 32), **shot_kw):
 
 def test_an_object_entering_the_frame_in_the_shutter_renders_as_a_streak(tmp_path, capsys):
     """Before the guard band the LDI had no texels of the quad's left part (outside the frame at
-    the root), and the streak missed them: 32.7 dB at --p 0.5 (30.6 dB at --p 1). Now 39.5 dB."""
+    the root), and the streak missed them: 32.9 dB at --p 0.5 (30.6 dB at --p 1). Now 38.9 dB
+    (31.4 dB at --p 1, where skipped cluster updates shorten the streak's leading edge)."""
     from flowschema import usd_io
 
     scene = crossing_stage(tmp_path / "cross.usda")
@@ -77,7 +78,7 @@ def test_an_object_entering_the_frame_in_the_shutter_renders_as_a_streak(tmp_pat
     img, ref = read_rgba(tmp_path / "r.exr"), read_rgba(tmp_path / "ref.exr")
     assert img.shape == ref.shape == (32, 32, 4)  # the output is the frame
     ssim, psnr = ssim_psnr(img, ref)
-    assert psnr >= 37.0 and ssim >= 0.98, (ssim, psnr)  # measured 39.5 dB, .993 (before: 32.7, .987)
+    assert psnr >= 37.0 and ssim >= 0.98, (ssim, psnr)  # measured 38.9 dB, .991 (before: 32.9, .988)
     # the quad's part outside at the root is in the streak: full coverage at shutter close's left edge
     assert img[16, 2, 0] > 0.6 and abs(img[16, 2, 0] - ref[16, 2, 0]) < 0.08, (img[16, :8, 0], ref[16, :8, 0])
     ldi, _, _, _ = usd_io.read_plan(tmp_path / "r.plan.usdc")
@@ -85,6 +86,22 @@ def test_an_object_entering_the_frame_in_the_shutter_renders_as_a_streak(tmp_pat
     import OpenImageIO as oiio
 
     assert oiio.ImageInput.open(str(tmp_path / "r.exr")).spec().getattribute("minwarp:guard_band") == "5"
+
+
+def test_depth_of_field_has_no_seam_at_the_border(tmp_path):
+    """A uniform backdrop out of focus: the lens rim looks past the frame's border, where an LDI
+    of the frame alone had nothing (the border band blended towards black: 24.6 dB). With the
+    band the border is the backdrop's colour, as in the reference."""
+    scene = crossing_stage(tmp_path / "dof.usda", start_x=-3.0, end_x=-3.0, fstop=2.0, focus=5.0)
+    common = [str(scene), "--res", "32x32", "--shading", "albedo"]
+    assert main(["render", *common, "--backend", "cpu", "-o", str(tmp_path / "r.exr")]) == 0
+    assert main(["reference", *common, "--spp", "32", "-o", str(tmp_path / "ref.exr")]) == 0
+    img, ref = read_rgba(tmp_path / "r.exr"), read_rgba(tmp_path / "ref.exr")
+    border = np.ones((32, 32), bool)
+    border[3:-3, 3:-3] = False
+    err = np.abs(img[..., :3] - ref[..., :3])[border]
+    assert err.max() < 0.01, err.max()  # measured 0 (before: 0.066)
+    assert ssim_psnr(img, ref)[1] >= 31.0  # measured 33.9 dB (before: 28.0)
 
 
 def test_the_band_reaches_as_far_as_the_sources_that_enter_the_frame(tmp_path):
