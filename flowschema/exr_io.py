@@ -60,15 +60,19 @@ def read_parts(path) -> tuple[list[tuple[str, dict[str, np.ndarray]]], dict]:
     of raising. Those lines are captured here: any of them makes the file unreadable, with the
     first one in the message and nothing on the terminal.
     """
-    path = Path(path)
+    return _read(Path(path), header_only=False)
+
+
+def _read(path: Path, header_only: bool) -> tuple[list, dict]:
     if path.is_dir():
         raise MinwarpError(f"{path}: is a folder, not an OpenEXR file")
     if not path.is_file():
         raise MinwarpError(f"{path}: no such file")
     with captured_output() as said:
         try:
-            f = OpenEXR.File(str(path), separate_channels=True)
-            parts = [(p.name(), {k: np.array(c.pixels) for k, c in p.channels.items()}) for p in f.parts]
+            f = OpenEXR.File(str(path), separate_channels=True, header_only=header_only)
+            parts = [] if header_only else [(p.name(), {k: np.array(c.pixels) for k, c in p.channels.items()})
+                                            for p in f.parts]
             raw = f.parts[0].header.get("minwarp:metadata") if f.parts else None
             error = None
         except Exception as err:  # OpenEXR raises plain RuntimeError / IOError
@@ -91,6 +95,12 @@ def read_parts(path) -> tuple[list[tuple[str, dict[str, np.ndarray]]], dict]:
     if stored is not None and stored != _header_digest(meta):
         raise MinwarpError(f"{path}: 'minwarp:metadata' does not match its digest: the header is corrupt")
     return parts, meta
+
+
+def read_metadata(path) -> dict:
+    """The ``minwarp:metadata`` of a file :func:`write_parts` wrote, from its header alone (no
+    pixels are read); the same checks and errors as :func:`read_parts`."""
+    return _read(Path(path), header_only=True)[1]
 
 
 HEADER_DIGEST = "minwarp:headerDigest"

@@ -682,16 +682,24 @@ def info(path) -> dict:
     """What a plan layer holds, from the USD layer alone (side-cars must exist but are not opened); JSON-ready.
 
     Keys: ``file, schema_version, contents, scene, scene_path, camera, frame, time_code,
-    resolution [w, h], domain [{name, lo, hi}], skipped_dimensions [{name, reason}], n_pilots,
+    resolution [w, h] (of the LDI, the plan and the replay: the output frame plus the guard band),
+    guard_band (pixels on each side), output_resolution [w, h] (of the images written), domain [{name, lo, hi}], skipped_dimensions [{name, reason}], n_pilots,
     kernel, kernel_scale, poly_degree, condition_number (None if NaN), precision,
     flow_layers [source string per flow layer], lights [{path, kind}],
     ldi_layers [{name, file, part, coverage, depth_range}]``.
     """
     _, plan, model = _open_plan(path)
     out = _info(path, plan, model)
-    for name in ldi_layer_names(plan):  # a layer whose side-cars are gone is no plan to describe
-        _side_car(plan, f"{reg.LDI_LAYER_PREFIX}:{name}:file", path)
-    _side_car(model, "minwarp:flow:file", path)
+    ldi_files = {_side_car(plan, f"{reg.LDI_LAYER_PREFIX}:{name}:file", path) for name in ldi_layer_names(plan)}
+    _side_car(model, "minwarp:flow:file", path)  # a layer whose side-cars are gone is no plan to describe
+    if len(ldi_files) == 1:  # the guard band from the LDI side-car's header (no pixels read)
+        ldi_meta = _read_side_car(ldi_files.pop(), exr_io.read_metadata)
+        g = ldi_meta.get("extra", {}).get("guard_band", 0) if isinstance(ldi_meta.get("extra"), dict) else 0
+        if not isinstance(g, int) or g < 0 or 2 * g >= min(out["resolution"]):
+            raise MinwarpError(f"{path}: the LDI side-car's guard_band {g!r} does not fit its "
+                               f"{out['resolution'][0]}x{out['resolution'][1]} frame")
+        out["guard_band"] = g
+        out["output_resolution"] = [out["resolution"][0] - 2 * g, out["resolution"][1] - 2 * g]
     _check_digest(path, plan, model)
     return out
 

@@ -176,3 +176,21 @@ def test_the_flow_of_a_widened_ldi_is_the_frame_flow_shifted(tmp_path, guard):
     assert both[:, 0].mean() > 0.9
     np.testing.assert_allclose(inner[both][:, :2] - guard, f[both][:, :2], atol=1e-4)  # pixels
     np.testing.assert_allclose(inner[both][:, 2], f[both][:, 2], rtol=1e-6)  # depth, scene units
+
+
+def test_info_reports_the_guard_band_and_the_output_frame(tmp_path, capsys):
+    """``minwarp info`` reads g from the LDI side-car's header: the layer's resolution is W + 2g."""
+    import json
+
+    import examples
+
+    scene = examples.SHOTS["garden"].author(tmp_path / "garden" / "garden.usda")  # depth of field: g > 0
+    plan = tmp_path / "p.usdc"
+    assert main(["bake", str(scene), "--res", "32x24", "--shading", "albedo", "-o", str(plan)]) == 0
+    capsys.readouterr()
+    assert main(["info", "--json", str(plan)]) == 0
+    data = json.loads(capsys.readouterr().out)
+    g = data["guard_band"]
+    assert g > 0
+    assert data["output_resolution"] == [32, 24]
+    assert data["resolution"] == [32 + 2 * g, 24 + 2 * g]
