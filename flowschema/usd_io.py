@@ -570,10 +570,7 @@ def _read_flow(path):
     stage, plan, model = _open_plan(path)
     meta = _info(path, plan, model)
     layers = ldi_layer_names(plan)
-    files = {_side_car(plan, f"{reg.LDI_LAYER_PREFIX}:{n}:file", path) for n in layers}
-    if len(files) != 1:
-        raise MinwarpError(f"{path}: {plan.GetPath()}: LDI layers must share one side-car file, found {len(files)}")
-    ldi_file = files.pop()
+    ldi_file = _ldi_side_car(path, plan)
     ldi_parts, ldi_meta = _read_side_car(ldi_file, exr_io.read_parts)
     _check_content_id(path, plan, ldi_file, ldi_meta)
     ldi = Ldi.from_parts(ldi_parts, ldi_meta, ldi_file)
@@ -679,7 +676,7 @@ def _read_flow_model(path, plan, model, meta, hw) -> FlowModel:
 
 @_one_line_usd_errors
 def info(path) -> dict:
-    """What a plan layer holds, from the USD layer alone (side-cars must exist but are not opened); JSON-ready.
+    """What a plan layer holds, from the USD layer and its side-cars' headers (no pixels are read); JSON-ready.
 
     Keys: ``file, schema_version, contents, scene, scene_path, camera, frame, time_code,
     resolution [w, h] (of the LDI, the plan and the replay: the output frame plus the guard band),
@@ -690,18 +687,31 @@ def info(path) -> dict:
     """
     _, plan, model = _open_plan(path)
     out = _info(path, plan, model)
-    ldi_files = {_side_car(plan, f"{reg.LDI_LAYER_PREFIX}:{name}:file", path) for name in ldi_layer_names(plan)}
-    _side_car(model, "minwarp:flow:file", path)  # a layer whose side-cars are gone is no plan to describe
-    if len(ldi_files) == 1:  # the guard band from the LDI side-car's header (no pixels read)
-        ldi_meta = _read_side_car(ldi_files.pop(), exr_io.read_metadata)
-        g = ldi_meta.get("extra", {}).get("guard_band", 0) if isinstance(ldi_meta.get("extra"), dict) else 0
-        if not isinstance(g, int) or g < 0 or 2 * g >= min(out["resolution"]):
-            raise MinwarpError(f"{path}: the LDI side-car's guard_band {g!r} does not fit its "
-                               f"{out['resolution'][0]}x{out['resolution'][1]} frame")
-        out["guard_band"] = g
-        out["output_resolution"] = [out["resolution"][0] - 2 * g, out["resolution"][1] - 2 * g]
+    # the side-cars' headers (no pixels): they must be this layer's, and the LDI's holds the guard band
+    ldi_file = _ldi_side_car(path, plan)
+    ldi_meta = _read_side_car(ldi_file, exr_io.read_metadata)
+    _check_content_id(path, plan, ldi_file, ldi_meta)
+    flow_file = _side_car(model, "minwarp:flow:file", path)
+    _check_content_id(path, plan, flow_file, _read_side_car(flow_file, exr_io.read_metadata))
+    if ldi_meta.get("format") != "minwarp.ldi":
+        raise MinwarpError(f"{ldi_file}: not a minwarp LDI file (format {ldi_meta.get('format')!r})")
+    extra = ldi_meta.get("extra", {})
+    g = extra.get("guard_band", 0) if isinstance(extra, dict) else None
+    if not isinstance(g, int) or g < 0 or 2 * g >= min(out["resolution"]):
+        raise MinwarpError(f"{ldi_file}: guard_band {g!r} does not fit the layer's "
+                           f"{out['resolution'][0]}x{out['resolution'][1]} frame")
+    out["guard_band"] = g
+    out["output_resolution"] = [out["resolution"][0] - 2 * g, out["resolution"][1] - 2 * g]
     _check_digest(path, plan, model)
     return out
+
+
+def _ldi_side_car(path, plan) -> str:
+    """The one EXR side-car that every LDI layer of the plan prim names, resolved."""
+    files = {_side_car(plan, f"{reg.LDI_LAYER_PREFIX}:{n}:file", path) for n in ldi_layer_names(plan)}
+    if len(files) != 1:
+        raise MinwarpError(f"{path}: {plan.GetPath()}: LDI layers must share one side-car file, found {len(files)}")
+    return files.pop()
 
 
 _PLAN_KEYS = {"schema_version": ("minwarp:schemaVersion", int), "contents": ("minwarp:contents", str),
