@@ -239,7 +239,14 @@ def _check_finite(ldi: "Ldi", where: str) -> None:
                                f"({int(bad.sum())} values)")
 
 
+_UINT_CHANNELS = ("objectId", "primId")
+
+
 def _layer_arrays(ch: dict[str, np.ndarray], n_lights: int) -> dict[str, np.ndarray]:
+    for name, values in ch.items():  # the EXR pixel types the format fixes (a corrupt header can change them)
+        want = np.uint32 if name in _UINT_CHANNELS else np.float32
+        if values.dtype != want:
+            raise ValueError(f"channel {name} is {values.dtype}, the LDI format stores {np.dtype(want)}")
     obj = ch["objectId"].astype(np.int64) - 1
     empty = obj < 0
     h, w = obj.shape

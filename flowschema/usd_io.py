@@ -216,8 +216,8 @@ def content_id(*side_cars: tuple[list, dict]) -> str:
 
 def values_digest(*prims) -> str:
     """32 hex digits of SHA-256 over the applied API schemas and every authored attribute of ``prims``: name, authored type
-    and value (arrays as their bytes; asset paths only as present, since a usdz package rewrites
-    them), in name order.
+    and value (arrays as their bytes; asset paths by their file name, since a usdz package
+    rewrites their folders), in name order.
 
     Stored in the plan prim's customData when the layer is written and checked when it is read,
     so a value changed by a corrupt byte (a flipped bit in the samples or the aggregation
@@ -241,7 +241,7 @@ def _value_bytes(value) -> bytes:
     if value is None:
         return b"<none>"
     if hasattr(value, "path") and hasattr(value, "resolvedPath"):  # Sdf.AssetPath
-        return b"asset"  # packaging (usdz) rewrites asset paths; side-cars are tied by content id
+        return b"asset:" + os.path.basename(value.path).encode()  # a usdz package rewrites the folders
     if isinstance(value, str):
         return b"str:" + value.encode()
     if isinstance(value, (bool, int, float)):
@@ -446,14 +446,16 @@ def probe_layer(path) -> None:
 
 def _one_line_usd_errors(read):
     """A public reader whose USD errors (``Tf.ErrorException``, e.g. a value the crate cannot
-    unpack) are one MinwarpError line naming the file, like every other bad input."""
+    unpack) are one MinwarpError line naming the file, like every other bad input, and which
+    prints nothing: what USD prints about a corrupt layer is dropped (the checks say what is wrong)."""
 
     @functools.wraps(read)
     def wrapper(path, *args, **kwargs):
         from pxr import Tf
 
         try:
-            return read(path, *args, **kwargs)
+            with captured_output():  # USD prints warnings of corrupt layers (schema composition, madvise)
+                return read(path, *args, **kwargs)
         except Tf.ErrorException as err:
             raise MinwarpError(f"{path}: corrupt USD layer ({tf_error_message(err)})") from None
         except UnicodeDecodeError as err:
@@ -648,6 +650,12 @@ def _read_flow_model(path, plan, model, meta, hw) -> FlowModel:
             raise MinwarpError(f"{resolved}: flow side-car part {name} lacks channel {missing[0]!r}")
         if ch["valid"].shape != tuple(hw):
             raise MinwarpError(f"{resolved}: flow side-car part {name} is {ch['valid'].shape}, the LDI is {tuple(hw)}")
+        pilot_type = PRECISIONS.get(meta["precision"])
+        for cname, values in ch.items():
+            want = np.uint32 if cname == "valid" else np.float32 if cname.startswith("root.") else pilot_type
+            if values.dtype != want:
+                raise MinwarpError(f"{resolved}: flow side-car part {name} channel {cname} is {values.dtype}, "
+                                   f"expected {np.dtype(want) if want else 'half or float'}")
         for i, c in enumerate("XYZ"):
             root[layer, ..., i] = ch[f"root.{c}"]
             for t in range(k):
