@@ -1,3 +1,6 @@
-"""The minwarp command line, the ground-truth ray tracer, demos and benchmarks."""
+"""The minwarp command line, the ground-truth ray tracer, demos and benchmarks.
 
-import usd_plugin  # noqa: F401  (registers the minwarp USD schema before any stage is opened)
+This package imports nothing itself, so that ``minwarp --help`` starts without USD, numba or GL.
+Every module that opens a USD stage imports :mod:`usd_plugin` (directly or through
+:mod:`flowschema` / :mod:`tools.shot`), which registers the minwarp schema before the first stage.
+"""

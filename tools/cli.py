@@ -11,12 +11,13 @@ import sys
 import time
 from pathlib import Path
 
-from usd_plugin.errors import EXIT_USER_ERROR, MinwarpError
-
 
 def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
+    # imported after parsing, so that --help and usage errors never load USD (usd_plugin imports pxr)
+    global EXIT_USER_ERROR, MinwarpError
+    from usd_plugin.errors import EXIT_USER_ERROR, MinwarpError
     if not getattr(args, "func", None):
         parser.print_help()
         return EXIT_USER_ERROR
