@@ -47,6 +47,15 @@ Per step i >= 1 (sample ``s_i`` from its parent on the traversal stack):
 
 The traversal keeps NNF sets only for samples on the plan's stack with children still to come
 (:func:`gpu.executor.traversal`), so memory grows with the stack depth, not with n_s.
+
+:class:`CpuExecutor` runs these steps as one tile-parallel pass per stage over the *active*
+tiles only (:mod:`gpu.warp`): a tile whose cluster does not update at step i shares its
+parent's result (NNF and shaded image: it shows the image it showed at the parent, paper §5.2)
+and costs nothing; the request covers only the (flow layer, tile) pairs that the search and the
+shading of the active tiles read, valid pixels only; the search is scattered (linear in p).
+The per-pixel kernels below (``_request_flow``, ``_jacobian``, ``_search``, ``_shade``,
+``_accumulate``) define the semantics, are shared with the competitors and are the reference
+the tile pass is tested against (tests/gpu/test_warp.py).
 """
 
 from __future__ import annotations
@@ -497,7 +506,8 @@ class SampleState:
     to keep them past the callback).
 
     ``nnf`` / ``depth`` (F, H, W) per flow layer (sorted layers, flat source index, -1
-    undefined); ``flow`` (F, H, W, 3) and ``magnification`` (F, H, W; 0 where invalid) of the request;
+    undefined); ``flow`` (F, H, W, 3) and ``magnification`` (F, H, W; 0 where invalid) of the request
+    (with ``on_sample`` the executors request the whole frame, so these are complete);
     ``pick_layer`` / ``pick_src`` (H, W): the surface flow layer (= sorted layer) and source
     the pixel shows; ``rgb`` (H, W, 3) float32, ``defined`` (H, W) and ``covered`` (H, W: a
     surface, not the environment); ``active`` the searched tiles; ``scene`` the
@@ -562,6 +572,9 @@ class CpuExecutor:
 
     def replay(self, ldi: Ldi, flow: FlowModel, plan: Plan, progressive: float = 1.0,
                stats: dict | None = None) -> dict[str, np.ndarray]:
+        """Replay ``plan`` (see the module docstring and :mod:`gpu.warp` for the pass)."""
+        from gpu import warp
+
         if self.threads is not None:
             numba.set_num_threads(int(self.threads))
         t_start = time.perf_counter()
@@ -569,104 +582,108 @@ class CpuExecutor:
         scene = ex.prepare(ldi, flow, sort=self.sort_layers)
         n_steps = ex.n_progressive_steps(plan.n_samples, progressive)
         h, w = scene.height, scene.width
-        n_f = scene.n_flow_layers
+        n_f, n_px = scene.n_flow_layers, scene.height * scene.width
         clusters, tile = ex.tile_grid(plan, h, w)
         if not self.skip_tiles:
             clusters = np.zeros_like(clusters)
+        n_ty, n_tx = clusters.shape
         radius = ex.search_radius(plan.p)
         mode = SEARCH_MODES.index(self.search)
+        reach = (radius if mode == 1 else 1) + 1  # the flow a search and its shading read: see gpu.warp
         coeffs = flow.basis().coefficients(plan.samples[:n_steps]) if flow.n_pilots else np.zeros((n_steps, 0))
-        kappa = float(ex.DISTANCE_WEIGHT)
-        ztol = float(ex.SUBPIXEL_DEPTH_TOLERANCE)
+        kappa, ztol = float(ex.DISTANCE_WEIGHT), float(ex.SUBPIXEL_DEPTH_TOLERANCE)
+        full_request = self.on_sample is not None or self.search == "splat"  # states show the whole flow
 
-        flow_now = np.empty((n_f, h, w, 3), np.float32)
-        jac = np.empty((n_f, h, w, 4), np.float32)
-        cand = np.empty((n_f, h, w, 4), np.float32)
-        mag = cand[..., 3]  # a view: the magnification, 0 where invalid
-        rgb = np.empty((h, w, 3), np.float32)
-        defined = np.empty((h, w), np.bool_)
-        covered = np.empty((h, w), np.bool_)
-        pick_layer = np.empty((h, w), np.int32)
-        pick_src = np.empty((h, w), np.int32)
-        n_o = plan.n_outputs
-        n_c = 3 if np.ndim(plan.aggregation[2]) == 2 else 1
-        acc_rgb = np.zeros((n_o, h, w, 3), np.float64)
-        acc_w = np.zeros((n_o, h, w, n_c), np.float64)
-        acc_cov = np.zeros((n_o, h, w), np.float64)
-        total = np.zeros((n_o, n_c), np.float64)
-
-        n_px = h * w
         flat = lambda a: a.reshape((a.shape[0], n_px) + a.shape[3:])  # noqa: E731  (views)
-        root_f, weights_f = flat(scene.root), scene.weights.reshape(n_f, n_px, -1)
-        valid_f, flow_f, jac_f, cand_f = flat(scene.valid), flat(flow_now), flat(jac), flat(cand)
+        root_f, weights_f, valid_f = flat(scene.root), scene.weights.reshape(n_f, n_px, -1), flat(scene.valid)
+        cand = np.zeros((n_f, n_px, 4), np.float32)  # (q, m): the root flow, m = 0 where invalid
+        cand[..., :3] = root_f
+        jac = np.zeros((n_f, n_px, 4), np.float32)
+        jac[..., 0] = jac[..., 3] = 1.0
         ldi_f = [flat(a) for a in (scene.color, scene.albedo, scene.irradiance, scene.visibility,
                                    scene.depth, scene.coverage)]
-        rgb_f, defined_f, covered_f = rgb.reshape(n_px, 3), defined.reshape(n_px), covered.reshape(n_px)
         escapes_f = scene.escapes.reshape(n_px)
-        layer_f, src_f = pick_layer.reshape(n_px), pick_src.reshape(n_px)
-        acc_rgb_f, acc_w_f = acc_rgb.reshape(n_o, n_px, 3), acc_w.reshape(n_o, n_px, n_c)
-        root_nnf = scene.identity_nnf
-        root_depth = np.where(scene.valid, scene.root[..., 2], np.float32(np.inf)).astype(np.float32)
-        states: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        pool: list[tuple[np.ndarray, np.ndarray]] = []
-        peak = 0
-        timing = {"request": 0.0, "search": 0.0, "shade": 0.0, "aggregate": 0.0}
-        tiles_searched = tiles_total = 0
+        n_o = plan.n_outputs
+        n_c = 3 if np.ndim(plan.aggregation[2]) == 2 else 1
+        acc = (np.zeros((n_o, n_px, 3)), np.zeros((n_o, n_px, n_c)), np.zeros((n_o, n_px)))
+        total = np.zeros((n_o, n_c), np.float64)
+        pool = warp.TileStates(n_ty * n_tx, tile, n_f, n_o, n_c, capacity=2 * n_ty * n_tx)
+        need = np.full((n_f, n_ty * n_tx), -1, np.int32)
+        all_pairs = np.stack(np.nonzero(np.ones((n_f, n_ty * n_tx), bool)), axis=1).astype(np.int32)
         all_tiles = np.ones(clusters.shape, np.uint8)
+        root_depth = np.where(scene.valid, scene.root[..., 2], np.float32(np.inf)).astype(np.float32)
+        states: dict[int, np.ndarray] = {}
+        timing = {"request": 0.0, "search": 0.0, "shade": 0.0, "aggregate": 0.0}
+        tiles_searched = tiles_total = requested = 0
+        live, peak = 0, 0
+        splat_buf = None
 
         for step in ex.traversal(plan, n_steps):
             i = step.index
             t0 = time.perf_counter()
-            if i == 0:
-                flow_now[...] = scene.root
+            active = all_tiles if i == 0 or self.search == "splat" else (
+                ex.active_tiles(plan, clusters, i) if self.skip_tiles else all_tiles)
+            outs, vals = ex.aggregation_row(plan, i)
+            row = np.zeros((n_o, n_c))
+            for o, a in zip(outs, vals):
+                row[o] += a
+            if outs.size:
+                np.add.at(total, outs, vals)
+            parent = states[step.parent] if i > 0 else np.zeros(n_ty * n_tx, np.int32)
+            slots, act = pool.new_state(parent, active.reshape(-1), row)
+            if i == 0 or full_request:
+                pairs = all_pairs
             else:
-                _request_flow(root_f, weights_f, coeffs[i].astype(np.float32), valid_f, flow_f)
-            _jacobian(flow_f, valid_f, jac_f, cand_f, h, w, ex.JACOBIAN_JUMP, ex.M_MIN, ex.M_MAX)
+                warp.mark_requests(act, parent, pool.bbox, n_ty, n_tx, tile, h, w, radius, reach, need, i)
+                pairs = np.stack(np.nonzero(need == i), axis=1).astype(np.int32)
+            if i > 0:
+                warp.request_tiles(pairs, root_f, weights_f, coeffs[i].astype(np.float32), valid_f, cand,
+                                   n_tx, tile, h, w)
+            warp.jacobian_tiles(pairs, valid_f, cand, jac, n_tx, tile, h, w, ex.JACOBIAN_JUMP, ex.M_MIN, ex.M_MAX)
+            requested += pairs.shape[0]
             t1 = time.perf_counter()
             if i == 0:
-                nnf, depth = root_nnf, root_depth
-                active = all_tiles
+                warp.root_slots(slots, pool.nnf, pool.depth, pool.nvalid, pool.bbox, valid_f, flat(root_depth),
+                                n_tx, tile, h, w)
+            elif self.search == "splat":
+                if splat_buf is None:
+                    splat_buf = (np.empty((n_f, n_px), np.int32), np.empty((n_f, n_px), np.float32))
+                _splat(cand, splat_buf[0], splat_buf[1], h, w)
+                warp.frame_to_slots(act, slots, *splat_buf, pool.nnf, pool.depth, pool.nvalid, pool.bbox,
+                                    n_tx, tile, h, w)
             else:
-                nnf, depth = pool.pop() if pool else (np.empty((n_f, h, w), np.int32), np.empty((n_f, h, w), np.float32))
-                active = ex.active_tiles(plan, clusters, i) if self.skip_tiles else all_tiles
-                pnnf, pdepth = states[step.parent]
-                if self.search == "splat":
-                    active = all_tiles
-                    _splat(cand_f, flat(nnf), flat(depth), h, w)
-                else:
-                    _search(cand_f, flat(pnnf), flat(pdepth), flat(nnf), flat(depth), active,
-                            h, w, tile, radius, mode, kappa)
-                tiles_searched += int(active.sum())
+                warp.search_tiles(act, parent, slots, pool.nnf, pool.depth, pool.nvalid, pool.bbox, cand, n_tx,
+                                  tile, h, w, radius, mode, kappa)
+            if i > 0:
+                tiles_searched += act.size
                 tiles_total += active.size
             t2 = time.perf_counter()
             lw = ex.light_weights(ldi, flow.domain, plan.samples[i])[: scene.n_lights]
-            _shade(flow_f, jac_f, flat(nnf), h, w, scene.n_layers, scene.shadow_index, *ldi_f,
-                   np.ascontiguousarray(lw, np.float64), scene.lit, self.subpixel, kappa, ztol,
-                   escapes_f, rgb_f, defined_f, covered_f, layer_f, src_f)
+            warp.shade_tiles(act, slots, pool.nnf, cand, jac, n_tx, tile, h, w, scene.n_layers, scene.shadow_index,
+                             *ldi_f, np.ascontiguousarray(lw, np.float64), scene.lit, self.subpixel, kappa, ztol,
+                             escapes_f, pool.rgb, pool.flag, pool.pick)
             t3 = time.perf_counter()
-            outs, vals = ex.aggregation_row(plan, i)
-            if outs.size:
-                _accumulate(rgb_f, defined_f, covered_f, h, w, outs, vals, acc_rgb_f, acc_w_f,
-                            acc_cov.reshape(n_o, n_px))
-                np.add.at(total, outs, vals)
+            pool.accumulate_now(slots, act, n_tx, h, w, acc)
+            if self.on_sample is not None:
+                self.on_sample(self._state(step, plan, scene, slots, pool, cand, active))
+            for r in step.release:
+                pool.release(states.pop(r), n_tx, h, w, acc)
+            if step.keep:
+                states[i] = slots
+            else:
+                pool.release(slots, n_tx, h, w, acc)
+            peak = max(peak, len(states))
             t4 = time.perf_counter()
             timing["request"] += t1 - t0
             timing["search"] += t2 - t1
             timing["shade"] += t3 - t2
             timing["aggregate"] += t4 - t3
-            if self.on_sample is not None:
-                self.on_sample(SampleState(i, step.parent, plan.samples[i], nnf, depth, flow_now, mag,
-                                           pick_layer, pick_src, rgb, defined, active, scene, covered))
-            for r in step.release:
-                buf = states.pop(r, None)
-                if buf is not None and buf[0] is not root_nnf:
-                    pool.append(buf)
-            if step.keep:
-                states[i] = (nnf, depth)
-            elif i > 0:
-                pool.append((nnf, depth))
-            peak = max(peak, len(states))
+        t = time.perf_counter()
+        for slots in states.values():  # a progressive replay ends with states still on the stack
+            pool.release(slots, n_tx, h, w, acc)
+        timing["aggregate"] += time.perf_counter() - t
 
+        acc_rgb, acc_w, acc_cov = (a.reshape((n_o, h, w) + a.shape[2:]) for a in acc)
         images = ex.finalize(acc_rgb, acc_w, total, self.premultiplied, acc_cov=acc_cov)
         if stats is not None:
             n_warp = max(n_steps - 1, 0)
@@ -683,11 +700,33 @@ class CpuExecutor:
                 "tiles_searched": tiles_searched,
                 "tiles_total": tiles_total,
                 "tile_searched_fraction": tiles_searched / tiles_total if tiles_total else 1.0,
+                "requested_fraction": requested / (n_steps * all_pairs.shape[0]),
                 "nnf_sets_peak": peak + 1,
+                "tile_slots_peak": pool.peak,
+                "state_bytes": pool.nbytes + cand.nbytes + jac.nbytes + need.nbytes,
                 "max_stack_depth": plan.max_stack_depth,
                 "sorted_layers": scene.sorted,
             })
         return {spec.name: images[o] for o, spec in enumerate(plan.outputs)}
+
+    @staticmethod
+    def _state(step, plan, scene, slots, pool, cand, active) -> SampleState:
+        """The step's :class:`SampleState`, full frame (on_sample only)."""
+        from gpu import warp
+
+        h, w, n_f = scene.height, scene.width, scene.n_flow_layers
+        nnf, depth = np.empty((n_f, h, w), np.int32), np.empty((n_f, h, w), np.float32)
+        rgb = np.empty((h, w, 3), np.float32)
+        defined, covered = np.empty((h, w), np.bool_), np.empty((h, w), np.bool_)
+        pick_layer, pick_src = np.empty((h, w), np.int32), np.empty((h, w), np.int32)
+        n = h * w
+        warp.slots_to_frame(slots, pool.nnf, pool.depth, pool.rgb, pool.flag, pool.pick, active.shape[1], pool.tile,
+                            h, w, nnf.reshape(n_f, n), depth.reshape(n_f, n), rgb.reshape(n, 3), defined.reshape(n),
+                            covered.reshape(n), pick_layer.reshape(n), pick_src.reshape(n))
+        c = cand.reshape(n_f, h, w, 4)
+        return SampleState(step.index, step.parent, plan.samples[step.index], nnf, depth,
+                           np.ascontiguousarray(c[..., :3]), np.ascontiguousarray(c[..., 3]), pick_layer, pick_src,
+                           rgb, defined, active, scene, covered)
 
 
 def replay(ldi: Ldi, flow: FlowModel, plan: Plan, progressive: float = 1.0, stats: dict | None = None,

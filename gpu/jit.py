@@ -22,7 +22,7 @@ from pathlib import Path
 import numba
 from numba.core import config as _numba_config
 
-KERNEL_MODULES = ("cpu.py", "competitors/forward.py", "competitors/grid.py", "competitors/quadtree.py",
+KERNEL_MODULES = ("cpu.py", "warp.py", "competitors/forward.py", "competitors/grid.py", "competitors/quadtree.py",
                   "competitors/optimum.py")
 """Files of :mod:`gpu` (relative to the package) that define numba kernels: the cache key."""
 

@@ -14,13 +14,17 @@ arrays (GLSL in ``gpu/shaders``, loaded through :func:`gpu.shaders.source`):
 3. ``search.glsl`` on the tiles whose cluster updates at the step (the list uploaded per step),
    ``copy_tiles.glsl`` on the others: every step writes a complete NNF set from its parent's, so
    a reused buffer never shows stale tiles (the ping-pong pitfall of issue 5).
-4. ``shade.glsl``: layer pick, sub-pixel fetch, shadow layers (double precision).
+   ``copy_tiles.glsl`` also copies the parent's shaded image and picks there (``IMAGE``): a
+   tile that does not update shows the image it showed at the parent, as on the CPU
+   (:mod:`gpu.warp`).
+4. ``shade.glsl`` on the updating tiles: layer pick, sub-pixel fetch, shadow layers (double
+   precision), into the set's image buffer.
 5. ``aggregate.glsl``: ``A[i, o] * rgb``, ``A[i, o] * coverage`` and ``A[i, o]`` accumulated
    in the shader into two RGBA32F images per output (no global blending); renormalised on readback by
    :func:`gpu.executor.finalize`. The accumulators are float32 (the CPU's are float64).
 
-The traversal stack lives on the GPU: one NNF buffer pair (int32 NNF, float32 depth, all flow
-layers) per stack entry still to be warped from, plus the root's, recycled as
+The traversal stack lives on the GPU: one set (int32 NNF and float32 depth of all flow layers,
+the shaded RGBA and the layer picks) per stack entry still to be warped from, plus the root's, recycled as
 :func:`gpu.executor.traversal` releases them (at most ``plan.max_stack_depth + 1`` alive).
 """
 
@@ -203,7 +207,8 @@ class _Replay:
             self.p_splat = self.o.program("splat.glsl")
         else:
             self.p_search = self.o.program("search.glsl", MODE=SEARCH_MODES.index(self.o.search), **common)
-        self.p_copy = self.o.program("copy_tiles.glsl")
+        self.p_copy = self.o.program("copy_tiles.glsl", IMAGE=False)
+        self.p_copy_image = self.o.program("copy_tiles.glsl", IMAGE=True)
         self.p_shade = self.o.program(
             "shade.glsl", N_SURFACE=sc.n_layers, N_LIGHTS=max(sc.n_lights, 1), N_LIGHTS_USED=sc.n_lights,
             LIT=bool(sc.lit), SUBPIXEL=bool(self.o.subpixel), ZTOL_D=float(ex.SUBPIXEL_DEPTH_TOLERANCE),
@@ -244,13 +249,12 @@ class _Replay:
         self.n_lights_arr = max(n_li, 1)
         self.shadow_bytes = np.ascontiguousarray(sc.shadow_index, np.int32).tobytes() or np.zeros(1, np.int32).tobytes()
         self.b_params = mk(reserve=8 * self.n_lights_arr + len(self.shadow_bytes), what="shading parameters")
-        self.b_rgba = mk(reserve=n * 16, what="shaded image")
-        self.b_pick = mk(reserve=n * 8, what="layer picks")
         self.b_escapes = mk(sc.escapes.reshape(n).astype(np.int32), what="environment mask")
         self.b_tiles = mk(reserve=4 * self.clusters.size, what="tile list")
         root_nnf = sc.identity_nnf.reshape(n_f, n)
         root_depth = np.where(sc.valid, sc.root[..., 2], np.float32(np.inf)).astype(np.float32).reshape(n_f, n)
-        self.root_set = (mk(root_nnf, what="NNF"), mk(root_depth, what="NNF depth"))
+        self.root_set = (mk(root_nnf, what="NNF"), mk(root_depth, what="NNF depth"),
+                         mk(reserve=n * 16, what="shaded image"), mk(reserve=n * 8, what="layer picks"))
         n_o = self.plan.n_outputs
         zeros = np.zeros((self.h, self.w, 4), np.float32).tobytes()
         self.acc = []
@@ -264,8 +268,9 @@ class _Replay:
             self.acc.append(tuple(pair))
 
     def _new_set(self):
-        nbytes = self.n_f * self.n * 4
-        return (self.bufs.make(reserve=nbytes, what="NNF"), self.bufs.make(reserve=nbytes, what="NNF depth"))
+        nbytes, mk = self.n_f * self.n * 4, self.bufs.make
+        return (mk(reserve=nbytes, what="NNF"), mk(reserve=nbytes, what="NNF depth"),
+                mk(reserve=self.n * 16, what="shaded image"), mk(reserve=self.n * 8, what="layer picks"))
 
     # -- passes -----------------------------------------------------------------------------------
 
@@ -335,18 +340,34 @@ class _Replay:
         out_set[1].bind_to_storage_buffer(3)
         self.b_cand.bind_to_storage_buffer(4)
         self.b_tiles.bind_to_storage_buffer(5)
-        for prog, count, offset in ((self.p_search, on.size, 0), (self.p_copy, off.size, on.size)):
+        for prog, count, offset, layers in ((self.p_search, on.size, 0, self.n_f), (self.p_copy, off.size, on.size, self.n_f),
+                                            (self.p_copy_image, off.size, on.size, 1)):
             if count == 0:
                 continue
-            prog["u_w"].value, prog["u_h"].value, prog["u_tile"].value = self.w, self.h, self.tile
-            prog["u_n_tx"].value, prog["u_tile_offset"].value, prog["u_blocks"].value = n_tx, int(offset), blocks
-            prog["u_count"].value = int(count)
+            if prog is self.p_copy_image:  # the tiles that do not update show the parent's image
+                parent_set[2].bind_to_storage_buffer(0)
+                parent_set[3].bind_to_storage_buffer(1)
+                out_set[2].bind_to_storage_buffer(2)
+                out_set[3].bind_to_storage_buffer(3)
+            self._tile_uniforms(prog, n_tx, offset, count, blocks)
             if prog is self.p_search:
                 prog["u_radius"].value = self.radius
-            prog.run(*self._grid(count * blocks, 1), self.n_f)
+            prog.run(*self._grid(count * blocks, 1), layers)
         self.ctx.memory_barrier()
+        return on
 
-    def shade(self, nnf_set, light_w: np.ndarray):
+    def _tile_uniforms(self, prog, n_tx: int, offset: int, count: int, blocks: int) -> None:
+        prog["u_w"].value, prog["u_h"].value, prog["u_tile"].value = self.w, self.h, self.tile
+        prog["u_n_tx"].value, prog["u_tile_offset"].value, prog["u_blocks"].value = n_tx, int(offset), blocks
+        prog["u_count"].value = int(count)
+
+    def shade(self, nnf_set, light_w: np.ndarray, active: np.ndarray):
+        """Pick and shade the tiles that update (``active``; the others copied their parent's
+        image in :meth:`search`) into the set's image and pick buffers."""
+        on = np.nonzero(active.reshape(-1).astype(bool))[0]
+        if on.size == 0:
+            return
+        self.b_tiles.write(on.astype(np.int32).tobytes())
         lw = np.zeros(self.n_lights_arr, np.float64)
         lw[: light_w.size] = light_w
         self.b_params.write(lw.tobytes() + self.shadow_bytes)
@@ -355,18 +376,20 @@ class _Replay:
         nnf_set[0].bind_to_storage_buffer(2)
         self.b_surf.bind_to_storage_buffer(3)
         self.b_light.bind_to_storage_buffer(4)
-        self.b_params.bind_to_storage_buffer(5)
-        self.b_rgba.bind_to_storage_buffer(6)
-        self.b_pick.bind_to_storage_buffer(7)
+        self.b_params.bind_to_storage_buffer(9)
+        nnf_set[2].bind_to_storage_buffer(6)
+        nnf_set[3].bind_to_storage_buffer(7)
         self.b_escapes.bind_to_storage_buffer(8)
+        self.b_tiles.bind_to_storage_buffer(5)
         p = self.p_shade
-        p["u_w"].value, p["u_h"].value = self.w, self.h
-        p.run(*self._grid(self.n))
+        blocks = -(-self.tile * self.tile // LOCAL)
+        self._tile_uniforms(p, active.shape[1], 0, on.size, blocks)
+        p.run(*self._grid(on.size * blocks, 1))
         self.ctx.memory_barrier()
 
-    def aggregate(self, outs: np.ndarray, vals: np.ndarray):
+    def aggregate(self, nnf_set, outs: np.ndarray, vals: np.ndarray):
         p = self.p_agg
-        self.b_rgba.bind_to_storage_buffer(6)
+        nnf_set[2].bind_to_storage_buffer(6)
         p["u_w"].value, p["u_h"].value = self.w, self.h
         for o, a in zip(outs, vals):
             acc_rgb, acc_w = self.acc[int(o)]
@@ -384,8 +407,8 @@ class _Replay:
 
         n_f, h, w = self.n_f, self.h, self.w
         cand = np.frombuffer(self.b_cand.read(), np.float32).reshape(n_f, h, w, 4)
-        rgba = np.frombuffer(self.b_rgba.read(), np.float32).reshape(h, w, 4)
-        pick = np.frombuffer(self.b_pick.read(), np.int32).reshape(h, w, 2)
+        rgba = np.frombuffer(nnf_set[2].read(), np.float32).reshape(h, w, 4)
+        pick = np.frombuffer(nnf_set[3].read(), np.int32).reshape(h, w, 2)
         return SampleState(
             index=i, parent=parent, sample=self.plan.samples[i],
             nnf=np.frombuffer(nnf_set[0].read(), np.int32).reshape(n_f, h, w).copy(),
@@ -428,11 +451,11 @@ class _Replay:
                 tiles_total += active.size
             t2 = self.finish()
             lw = ex.light_weights(self.ldi, self.flow.domain, plan.samples[i])[: self.scene.n_lights]
-            self.shade(cur, np.asarray(lw, np.float64))
+            self.shade(cur, np.asarray(lw, np.float64), active)
             t3 = self.finish()
             outs, vals = ex.aggregation_row(plan, i)
             if outs.size:
-                self.aggregate(outs, vals)
+                self.aggregate(cur, outs, vals)
                 np.add.at(total, outs, vals)
             t4 = self.finish()
             for key, a, b in (("request", t0, t1), ("search", t1, t2), ("shade", t2, t3), ("aggregate", t3, t4)):

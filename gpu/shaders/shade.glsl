@@ -1,5 +1,5 @@
 #version 430
-// Pick and shade (paper §5.3.2-5.3.3, gpu/cpu.py _shade): per output pixel the surface layer the
+// Pick and shade (paper §5.3.2-5.3.3, gpu/cpu.py _shade) on the listed (updating) tiles: per output pixel the surface layer the
 // candidate order prefers (the z-test across sorted layers), then the colour at the sub-pixel
 // source r + J^-1 (x - q) (offset clamped to +-1 px, bilinear over the 2x2 texels of the same
 // layer that are covered and within ZTOL_D relative depth, weights renormalised); lit: the LDI
@@ -9,7 +9,7 @@
 // Double precision like the CPU executor. Defines: N_SURFACE, N_LIGHTS (>= 1 for the arrays),
 // N_LIGHTS_USED, LIT, SUBPIXEL, ZTOL_D, INV_PI_D.
 #include "common.glsl"
-#include "dispatch.glsl"
+#include "tiles.glsl"
 layout(local_size_x = LOCAL) in;
 
 layout(std430, binding = 0) readonly buffer Cand { vec4 cand[]; };   // (F, N)
@@ -17,16 +17,13 @@ layout(std430, binding = 1) readonly buffer Jac { vec4 jac[]; };     // (F, N)
 layout(std430, binding = 2) readonly buffer Nnf { int nnf[]; };      // (F, N)
 layout(std430, binding = 3) readonly buffer Surf { vec4 surf[]; };   // (L, N, 2): (rgb, depth), (albedo, coverage)
 layout(std430, binding = 4) readonly buffer Light { vec4 light[]; }; // (L, N, n_l): (E_l rgb, V_l)
-layout(std430, binding = 5) readonly buffer Params {
+layout(std430, binding = 9) readonly buffer Params {
     double light_w[N_LIGHTS];   // w_l(s)
     int shadow_index[];         // (L, n_l) flow layer of (sorted layer, light), -1 none
 };
 layout(std430, binding = 6) writeonly buffer OutRgba { vec4 out_rgba[]; };  // (N,): rgb, defined
 layout(std430, binding = 7) writeonly buffer OutPick { ivec2 out_pick[]; }; // (N,): surface layer, source
 layout(std430, binding = 8) readonly buffer Escapes { int escapes[]; };     // (N,): root ray escapes
-
-uniform int u_w;
-uniform int u_h;
 
 double texel_weight(int ty, int tx, double wt, int k, double z0, double tol) {
     if (wt <= 0.0LF || ty < 0 || ty >= u_h || tx < 0 || tx >= u_w) return 0.0LF;
@@ -85,10 +82,9 @@ int tap(int base, int j) { return base + (j / 2) * u_w + (j % 2); }
 
 void main() {
     int n = u_w * u_h;
-    int i = flat_invocation();
-    if (i >= n) return;
-    int y = i / u_w;
-    int x = i - y * u_w;
+    int x, y;
+    if (!tile_pixel(x, y)) return;
+    int i = y * u_w + x;
     dvec2 c = dvec2(double(x) + 0.5LF, double(y) + 0.5LF);
     double best_key = INF_D;
     int best_k = -1;
