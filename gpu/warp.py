@@ -44,7 +44,7 @@ import math
 import numpy as np
 from numba import prange
 
-from gpu.cpu import _INF, _difference, _evaluate, _fetch3, _fetch_light, _fetch_vis, _refine, _subpixel
+from gpu.cpu import _INF, _difference, _evaluate, _fetch3, _fetch_light, _fetch_vis, _subpixel
 from gpu.jit import njit
 
 #: slot flag bits
@@ -107,13 +107,39 @@ def request_tiles(pairs, root, weights, coeff, valid, cand, n_tx, tile, h, w):
         ty = t // n_tx
         tx = t - ty * n_tx
         for y in range(ty * tile, min(h, ty * tile + tile)):
-            for i in range(y * w + tx * tile, y * w + min(w, tx * tile + tile)):
+            i = y * w + tx * tile
+            i_end = y * w + min(w, tx * tile + tile)
+            while i < i_end:
                 if not valid[f, i]:
+                    i += 1
+                    continue
+                if i + 1 < i_end and valid[f, i + 1]:  # two pixels side by side: six independent sums
+                    a0 = root[f, i, 0]
+                    a1 = root[f, i, 1]
+                    a2 = root[f, i, 2]
+                    b0 = root[f, i + 1, 0]
+                    b1 = root[f, i + 1, 1]
+                    b2 = root[f, i + 1, 2]
+                    for k in range(n_k):  # each sum in pilot order, as _request_flow
+                        c = coeff[k]
+                        a0 += c * weights[f, i, 3 * k]
+                        a1 += c * weights[f, i, 3 * k + 1]
+                        a2 += c * weights[f, i, 3 * k + 2]
+                        b0 += c * weights[f, i + 1, 3 * k]
+                        b1 += c * weights[f, i + 1, 3 * k + 1]
+                        b2 += c * weights[f, i + 1, 3 * k + 2]
+                    cand[f, i, 0] = a0
+                    cand[f, i, 1] = a1
+                    cand[f, i, 2] = a2
+                    cand[f, i + 1, 0] = b0
+                    cand[f, i + 1, 1] = b1
+                    cand[f, i + 1, 2] = b2
+                    i += 2
                     continue
                 a0 = root[f, i, 0]
                 a1 = root[f, i, 1]
                 a2 = root[f, i, 2]
-                for k in range(n_k):  # the three sums side by side, each in pilot order
+                for k in range(n_k):
                     c = coeff[k]
                     a0 += c * weights[f, i, 3 * k]
                     a1 += c * weights[f, i, 3 * k + 1]
@@ -121,6 +147,7 @@ def request_tiles(pairs, root, weights, coeff, valid, cand, n_tx, tile, h, w):
                 cand[f, i, 0] = a0
                 cand[f, i, 1] = a1
                 cand[f, i, 2] = a2
+                i += 1
 
 
 @njit(parallel=True)
@@ -157,6 +184,45 @@ def jacobian_tiles(pairs, valid, cand, jac, n_tx, tile, h, w, jump, m_min, m_max
 
 
 @njit(inline="always")
+def _refine3(cand, f, u, h, w, cx, cy, kappa, best, best_key):
+    """:func:`gpu.cpu._refine` (the +-1 refinement around source u), inlined; u itself is skipped
+    when it is the current best (it cannot beat itself)."""
+    uy = u // w
+    ux = u - uy * w
+    for oy in range(-1, 2):
+        ry = uy + oy
+        if ry < 0 or ry >= h:
+            continue
+        for ox in range(-1, 2):
+            rx = ux + ox
+            if rx < 0 or rx >= w:
+                continue
+            r = ry * w + rx
+            if r == best:
+                continue
+            ok, key = _evaluate(cand, f, r, cx, cy, kappa)
+            if ok and (key < best_key or (key == best_key and r < best)):
+                best_key = key
+                best = r
+    return best, best_key
+
+
+@njit(inline="always")
+def _refine_all(cand, f, u, h, w, cx, cy, kappa, best, best_key):
+    """:func:`gpu.cpu._refine` inlined (every one of the 3 x 3 sources evaluated)."""
+    uy = u // w
+    ux = u - uy * w
+    for ry in range(max(0, uy - 1), min(h, uy + 2)):
+        for rx in range(max(0, ux - 1), min(w, ux + 2)):
+            r = ry * w + rx
+            ok, key = _evaluate(cand, f, r, cx, cy, kappa)
+            if ok and (key < best_key or (key == best_key and r < best)):
+                best_key = key
+                best = r
+    return best, best_key
+
+
+@njit(inline="always")
 def _better(ok, key, r, best_key, best):
     return ok and (key < best_key or (key == best_key and r < best))
 
@@ -164,17 +230,21 @@ def _better(ok, key, r, best_key, best):
 @njit
 def _gather_halo(pool_nnf, slots, f, n_tx, tile, h, w, hy0, hx0, ph, pw, out):
     """out (ph * pw,) int32: the parent NNF of layer f on the window starting at (hy0, hx0)."""
-    for py in range(ph):
-        yy = hy0 + py
-        sy = yy // tile
-        ly = yy - sy * tile
-        for px in range(pw):
-            xx = hx0 + px
-            sx = xx // tile
-            out[py * pw + px] = pool_nnf[slots[sy * n_tx + sx], f, ly * tile + xx - sx * tile]
+    for sy in range(hy0 // tile, (hy0 + ph - 1) // tile + 1):
+        ya = max(hy0, sy * tile)
+        yb = min(hy0 + ph, sy * tile + tile)
+        for sx in range(hx0 // tile, (hx0 + pw - 1) // tile + 1):
+            xa = max(hx0, sx * tile)
+            xb = min(hx0 + pw, sx * tile + tile)
+            s = slots[sy * n_tx + sx]
+            for yy in range(ya, yb):
+                src = (yy - sy * tile) * tile - sx * tile
+                dst = (yy - hy0) * pw - hx0
+                for xx in range(xa, xb):
+                    out[dst + xx] = pool_nnf[s, f, src + xx]
 
 
-@njit
+@njit(inline="always")
 def _scatter(cand, f, r, py, px, hy0, hx0, y0, y1, x0, x1, radius, kappa, key_buf, best_buf, tile, only_empty,
              first_best):
     """Evaluate source r (an entry at window pixel (hy0 + py, hx0 + px)) at every output pixel of
@@ -295,33 +365,11 @@ def _occlusion_tile(cand, f, halo, ph, pw, hy0, hx0, y0, y1, x0, x1, h, w, radiu
         for x in range(x0, x1):
             j = (y - y0) * tile + (x - x0)
             if best1[j] >= 0:
-                best1[j], key1[j] = _refine(cand, f, best1[j], h, w, x + 0.5, cy, kappa, best1[j], key1[j])
+                best1[j], key1[j] = _refine3(cand, f, best1[j], h, w, x + 0.5, cy, kappa, best1[j], key1[j])
             else:
                 n_empty += 1
     if n_empty == 0:
         return
-    if radius == 1:  # (2R+1)^2 = 9 entries per pixel: gathering at the empty pixels is cheaper
-        for y in range(y0, y1):
-            cy = y + 0.5
-            for x in range(x0, x1):
-                j = (y - y0) * tile + (x - x0)
-                if best1[j] >= 0:
-                    continue
-                best = -1
-                best_key = _INF
-                for yy in range(max(0, y - radius), min(h, y + radius + 1)):
-                    for xx in range(max(0, x - radius), min(w, x + radius + 1)):
-                        r = halo[(yy - hy0) * pw + xx - hx0]
-                        if r >= 0:
-                            best, best_key = _refine(cand, f, r, h, w, x + 0.5, cy, kappa, best, best_key)
-                best1[j] = best
-                key1[j] = best_key
-        return
-    # nothing accepted at some pixels (a disocclusion): the refinement around every entry of
-    # their window, scattered like the first pass, applied only there
-    for j in range(key2.shape[0]):
-        key2[j] = _INF
-        best2[j] = -1
     # empty[(y - y0 + 1) * (tile + 1) + x - x0 + 1]: pixels without a candidate above and left
     # (a summed-area table), so an entry is refined around only if its window holds such a pixel
     tw = tile + 1
@@ -331,6 +379,13 @@ def _occlusion_tile(cand, f, halo, ph, pw, hy0, hx0, y0, y1, x0, x1, h, w, radiu
             j = (y - y0) * tile + (x - x0)
             e = (y - y0 + 1) * tw + (x - x0 + 1)
             empty[e] = empty[e - 1] + empty[e - tw] - empty[e - tw - 1] + (1 if best1[j] < 0 else 0)
+    if radius == 1:
+        _disocclusion_gather(cand, f, halo, ph, pw, hy0, hx0, y0, y1, x0, x1, h, w, radius, kappa, tile, key1,
+                             best1, empty)
+        return
+    for j in range(key2.shape[0]):
+        key2[j] = _INF
+        best2[j] = -1
     for py in range(ph):
         for px in range(pw):
             r = halo[py * pw + px]
@@ -362,6 +417,71 @@ def _occlusion_tile(cand, f, halo, ph, pw, hy0, hx0, y0, y1, x0, x1, h, w, radiu
             if best1[j] < 0:
                 best1[j] = best2[j]
                 key1[j] = key2[j]
+
+
+@njit
+def _disocclusion_gather(cand, f, halo, ph, pw, hy0, hx0, y0, y1, x0, x1, h, w, radius, kappa, tile, key1, best1,
+                         empty):
+    """The refinement around every entry of the window at the pixels where nothing was accepted,
+    gathered per pixel (cheapest at R = 1: 9 entries). Per entry near such a pixel the bounding
+    box of the pixels that any of its 3 x 3 sources can be accepted at is computed once, so an
+    entry is refined around only at pixels inside it (the result is that of the plain gather)."""
+    tw = tile + 1
+    box = np.empty((ph * pw, 4), np.int32)  # y0, y1, x0, x1 inclusive; y0 > y1: none
+    for py in range(ph):
+        for px in range(pw):
+            e = py * pw + px
+            box[e, 0] = 1
+            box[e, 1] = 0
+            r = halo[e]
+            if r < 0:
+                continue
+            wy0 = max(y0, hy0 + py - radius) - y0
+            wy1 = min(y1 - 1, hy0 + py + radius) - y0 + 1
+            wx0 = max(x0, hx0 + px - radius) - x0
+            wx1 = min(x1 - 1, hx0 + px + radius) - x0 + 1
+            if wy1 <= wy0 or wx1 <= wx0:
+                continue
+            if empty[wy1 * tw + wx1] - empty[wy0 * tw + wx1] - empty[wy1 * tw + wx0] + empty[wy0 * tw + wx0] == 0:
+                continue
+            uy = r // w
+            ux = r - uy * w
+            by0 = h
+            by1 = -1
+            bx0 = w
+            bx1 = -1
+            for ry in range(max(0, uy - 1), min(h, uy + 2)):
+                for rx in range(max(0, ux - 1), min(w, ux + 2)):
+                    q = ry * w + rx
+                    m = np.float64(cand[f, q, 3])
+                    qx = np.float64(cand[f, q, 0])
+                    qy = np.float64(cand[f, q, 1])
+                    if not (m > 0.0) or not (abs(qx) < 1e30) or not (abs(qy) < 1e30):
+                        continue
+                    by0 = min(by0, int(math.floor(qy - m - 0.5)) + 1)
+                    by1 = max(by1, int(math.ceil(qy + m - 0.5)) - 1)
+                    bx0 = min(bx0, int(math.floor(qx - m - 0.5)) + 1)
+                    bx1 = max(bx1, int(math.ceil(qx + m - 0.5)) - 1)
+            box[e, 0] = by0
+            box[e, 1] = by1
+            box[e, 2] = bx0
+            box[e, 3] = bx1
+    for y in range(y0, y1):
+        cy = y + 0.5
+        for x in range(x0, x1):
+            j = (y - y0) * tile + (x - x0)
+            if best1[j] >= 0:
+                continue
+            best = -1
+            best_key = _INF
+            for yy in range(max(0, y - radius), min(h, y + radius + 1)):
+                for xx in range(max(0, x - radius), min(w, x + radius + 1)):
+                    e = (yy - hy0) * pw + xx - hx0
+                    r = halo[e]
+                    if r >= 0 and box[e, 0] <= y <= box[e, 1] and box[e, 2] <= x <= box[e, 3]:
+                        best, best_key = _refine_all(cand, f, r, h, w, x + 0.5, cy, kappa, best, best_key)
+            best1[j] = best
+            key1[j] = best_key
 
 
 @njit
