@@ -5,7 +5,9 @@ Writes ``DIR/bench.json`` (or ``--json PATH``): ``device``, ``config``, ``table1
 :data:`tools.bench.suite.METHODS`, ``factor`` = time / minwarp's time on the scene), ``table2``
 (seconds per stage), ``per_sample`` (ms per sample by pass, the warp beside the optimum pass,
 tiles skipped), ``targets`` (the issue's claims, each measured and passed or missed),
-``sweeps`` and ``stress``; ``DIR/bench.md`` (the same as Markdown tables) and ``DIR/pareto.png``
+``sweeps``, ``stress`` and ``scale`` (:mod:`tools.bench.scale`: ms per megapixel-sample beside the memory
+floor, warp / optimum, peak memory, compile cold / warm; full bench only unless
+MINWARP_BENCH_SCALE=1); ``DIR/bench.md`` (the same as Markdown tables) and ``DIR/pareto.png``
 (time against 1 - SSIM over p, K, tile size and sample count). Files are written atomically.
 """
 
@@ -20,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tools.bench import stress, suite, sweeps
+from tools.bench import scale, stress, suite, sweeps
 
 
 def _atomic_text(path: Path, text: str) -> None:
@@ -191,6 +193,8 @@ def markdown(result: dict) -> str:
         lines += ["", "Bad input through `minwarp`:", ""]
         for b in s["bad_input"]:
             lines.append(f"- {b['case']}: exit {b['exit_code']}, output written: {b['output_written']}: `{b['message']}`")
+    if result.get("scale"):
+        lines += scale.markdown_lines(result["scale"])
     for run_notes in result["notes"]:
         lines.append(f"- {run_notes}")
     return "\n".join(lines) + "\n"
@@ -265,6 +269,10 @@ def run(quick: bool, out: Path, json_path: Path | None = None, log=print) -> dic
         "stress": stress_out,
         "notes": [n for r in runs for n in r.notes],
     }
+    if scale.enabled(quick):
+        result["scale"] = scale.run(quick, out, log)
+    else:
+        result["notes"].append("scale section left out of --quick (MINWARP_BENCH_SCALE=1 adds it)")
     result["seconds"] = time.perf_counter() - t0
     out.mkdir(parents=True, exist_ok=True)
     plot(sweep, out / "pareto.png")

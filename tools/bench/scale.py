@@ -1,0 +1,254 @@
+"""The ``scale`` section of ``minwarp bench`` (issue 10): the replay where users work.
+
+Per case (example shot, resolution, p), in a child process of its own (so that its peak memory
+is its own): build the root LDI, flow model and plan (:func:`tools.bake.build_flow`,
+:func:`planner.plan.make_plan` with ``raise_p``), warm the kernels, then in that process:
+
+- ``floor_ms_per_mp``: the memory floor, best of :data:`FLOOR_REPEATS` single-thread NumPy
+  copies of :data:`FLOOR_BYTES_PER_PIXEL` bytes per frame pixel (96 MB per megapixel read and
+  written once), in ms per megapixel;
+- ``ms_per_mp_sample``: the CPU executor's wall time per sample (all numba threads) over the
+  frame's megapixels, on the first ``steps`` samples of the traversal (a valid progressive
+  prefix; the whole plan when it is shorter), and ``ratio`` = that over the floor;
+- ``optimum_ms_per_mp_sample`` and ``warp_over_optimum``: the theoretical-optimum pass
+  (:mod:`gpu.competitors.optimum`) on the same prefix;
+- ``peak_rss_mib`` after the build and after the replays (``resource.getrusage``: the child's
+  peak), ``peak_mib_per_mp`` and the executor's own state (``state_mib``).
+
+Compile time: a child imports the kernels and replays the warm-up case with a fresh
+``NUMBA_CACHE_DIR`` (cold: numba compiles and writes the cache), then a second child with the
+same folder (warm: loads it).
+
+The full bench runs :func:`full_cases` (every example shot at 512 x 512 with p = 1 and at
+1024 x 1024 with p = 2, and garden at 2048 x 1080 with p = 2); ``--quick`` runs none unless
+``MINWARP_BENCH_SCALE=1`` (then :func:`quick_cases`). Run the section alone with
+``python -m tools.bench.scale [--quick] [--out DIR]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+FLOOR_BYTES_PER_PIXEL = 96
+FLOOR_REPEATS = 5
+#: samples replayed per case (a prefix of the traversal)
+DEFAULT_STEPS = 48
+#: seconds a case may take in its child process
+CASE_TIMEOUT_S = 1800
+REPO = Path(__file__).resolve().parents[2]
+
+
+@dataclass(frozen=True)
+class ScaleCase:
+    shot: str
+    width: int
+    height: int
+    p: float = 1.0
+    steps: int = DEFAULT_STEPS
+
+    @property
+    def label(self) -> str:
+        return f"{self.shot} {self.width}x{self.height} p={self.p:g}"
+
+
+def full_cases() -> list[ScaleCase]:
+    import examples
+
+    shots = sorted(examples.SHOTS)
+    return ([ScaleCase(s, 512, 512, 1.0) for s in shots] + [ScaleCase(s, 1024, 1024, 2.0) for s in shots]
+            + [ScaleCase("garden", 2048, 1080, 2.0)])
+
+
+def quick_cases() -> list[ScaleCase]:
+    return [ScaleCase("garden", 512, 512, 1.0, steps=24)]
+
+
+def enabled(quick: bool) -> bool:
+    """The section runs in the full bench, and in ``--quick`` only with MINWARP_BENCH_SCALE=1."""
+    flag = os.environ.get("MINWARP_BENCH_SCALE")
+    if flag is not None:
+        return flag not in ("", "0", "no", "false")
+    return not quick
+
+
+def floor_ms_per_mp(n_px: int) -> float:
+    """Best of FLOOR_REPEATS single-thread copies of FLOOR_BYTES_PER_PIXEL bytes per pixel, ms per MP."""
+    import numpy as np
+
+    src = np.ones(n_px * FLOOR_BYTES_PER_PIXEL // 8, np.float64)
+    dst = np.empty_like(src)
+    best = float("inf")
+    for _ in range(FLOOR_REPEATS):
+        t = time.perf_counter()
+        np.copyto(dst, src)
+        best = min(best, time.perf_counter() - t)
+    return 1e3 * best / (n_px / 1e6)
+
+
+def _peak_rss_mib() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
+
+
+def run_case(case: ScaleCase, out: Path) -> dict:
+    """One case in this process (the child's side; see the module docstring)."""
+    import usd_plugin  # noqa: F401  (registers the schema before the shot is authored)
+    import examples
+    import numba
+
+    from gpu.competitors.forward import warmup as warm_forward
+    from gpu.competitors.optimum import OptimumPass
+    from gpu.cpu import CpuExecutor, warmup
+    from planner.plan import make_plan
+    from tools.bake import BakeSettings, build_flow
+
+    t0 = time.perf_counter()
+    warmup()
+    warm_forward()
+    warm_s = time.perf_counter() - t0
+    path = examples.SHOTS[case.shot].author(out / "scenes" / f"{case.shot}.usda")
+    settings = BakeSettings(res=(case.width, case.height), p=case.p, shading="albedo")
+    t = time.perf_counter()
+    _, effects, _, ldi, model, _ = build_flow(path, settings, log=lambda m: None)
+    plan = make_plan(model, p=case.p, tile=settings.tile, seed=0, raise_p=True, warn=lambda m: None)
+    build_s = time.perf_counter() - t
+    rss_build = _peak_rss_mib()
+    n_px = case.width * case.height
+    mp = n_px / 1e6
+    floor = floor_ms_per_mp(n_px)
+    frac = min(1.0, case.steps / plan.n_samples)
+    stats: dict = {}
+    t = time.perf_counter()
+    CpuExecutor(premultiplied=True).replay(ldi, model, plan, progressive=frac, stats=stats)
+    warp_ms = 1e3 * (time.perf_counter() - t) / stats["steps"]
+    ostats: dict = {}
+    t = time.perf_counter()
+    OptimumPass(premultiplied=True).replay(ldi, model, plan, progressive=frac, stats=ostats)
+    opt_ms = 1e3 * (time.perf_counter() - t) / ostats["steps"]
+    row = {**asdict(case), "effects": ",".join(effects.names), "n_samples": plan.n_samples, "plan_p": float(plan.p),
+           "steps_replayed": stats["steps"], "threads": numba.get_num_threads(), "build_s": build_s,
+           "kernel_load_s": warm_s, "floor_ms_per_mp": floor, "ms_per_sample": warp_ms,
+           "ms_per_mp_sample": warp_ms / mp, "ratio": warp_ms / mp / floor, "optimum_ms_per_mp_sample": opt_ms / mp,
+           "warp_over_optimum": warp_ms / opt_ms, "tiles_searched": stats["tile_searched_fraction"],
+           "requested": stats["requested_fraction"],
+           "passes_ms": {k: stats[f"{k}_ms_per_sample"] for k in ("request", "search", "shade", "aggregate")},
+           "state_mib": stats["state_bytes"] / 2**20, "peak_rss_build_mib": rss_build,
+           "peak_rss_mib": _peak_rss_mib()}
+    row["peak_mib_per_mp"] = row["peak_rss_mib"] / mp
+    return row
+
+
+def _child(args: list[str], env: dict | None = None, timeout: float = CASE_TIMEOUT_S) -> dict:
+    done = subprocess.run([sys.executable, "-m", "tools.bench.scale", *args], cwd=REPO, capture_output=True,
+                          text=True, timeout=timeout, env={**os.environ, **(env or {})})
+    lines = [ln for ln in done.stdout.splitlines() if ln.startswith("{")]
+    if done.returncode != 0 or not lines:
+        tail = (done.stderr or done.stdout).strip().splitlines()[-1:] or ["no output"]
+        return {"error": f"exit {done.returncode}: {tail[0]}"}
+    return json.loads(lines[-1])
+
+
+def compile_times() -> dict:
+    """Cold (fresh NUMBA_CACHE_DIR) and warm (the same folder again) kernel start-up, each in a
+    child process: seconds to import the kernels and to run the warm-up replays."""
+    with tempfile.TemporaryDirectory(prefix="minwarp-numba-") as cache:
+        cold = _child(["--compile"], env={"NUMBA_CACHE_DIR": cache}, timeout=600)
+        warm = _child(["--compile"], env={"NUMBA_CACHE_DIR": cache}, timeout=600)
+    return {"cold": cold, "warm": warm}
+
+
+def _compile_probe() -> dict:
+    t = time.perf_counter()
+    from gpu.competitors.forward import warmup as warm_forward
+    from gpu.cpu import warmup
+
+    t_import = time.perf_counter() - t
+    t = time.perf_counter()
+    warmup()
+    warm_forward()
+    return {"import_s": t_import, "compile_or_load_s": time.perf_counter() - t}
+
+
+def run(quick: bool, out: Path, log=print, cases: list[ScaleCase] | None = None) -> dict:
+    """The section: {"compile": ..., "rows": [...], "cases": [...]}, each case in a child."""
+    cases = cases if cases is not None else (quick_cases() if quick else full_cases())
+    t0 = time.perf_counter()
+    result = {"compile": compile_times(), "rows": []}
+    c = result["compile"]
+    log(f"bench: scale: numba cold {c['cold'].get('compile_or_load_s', float('nan')):.1f} s, warm "
+        f"{c['warm'].get('compile_or_load_s', float('nan')):.2f} s")
+    for case in cases:
+        row = _child(["--case", case.shot, f"{case.width}x{case.height}", str(case.p), str(case.steps),
+                      "--out", str(out)])
+        row.setdefault("label", case.label)
+        row["label"] = case.label
+        result["rows"].append(row)
+        if "error" in row:
+            log(f"bench: scale: {case.label}: {row['error']}")
+        else:
+            log(f"bench: scale: {case.label}: n_s {row['n_samples']}, {row['ms_per_mp_sample']:.1f} ms/MP-sample "
+                f"(floor {row['floor_ms_per_mp']:.1f}, x{row['ratio']:.1f}), optimum x{row['warp_over_optimum']:.2f}, "
+                f"peak {row['peak_rss_mib']:.0f} MiB ({row['peak_mib_per_mp']:.0f} MiB/MP)")
+    result["seconds"] = time.perf_counter() - t0
+    return result
+
+
+def markdown_lines(scale: dict) -> list[str]:
+    """The section's tables for bench.md."""
+    c = scale["compile"]
+    fmt = lambda d, k: f"{d[k]:.2f}" if k in d else d.get("error", "?")  # noqa: E731
+    lines = ["", "## Scale: ms per megapixel-sample against the memory floor (CPU executor, albedo)", "",
+             f"Kernels: cold start (fresh NUMBA_CACHE_DIR) {fmt(c['cold'], 'compile_or_load_s')} s, warm "
+             f"{fmt(c['warm'], 'compile_or_load_s')} s (import {fmt(c['warm'], 'import_s')} s). Floor: best of "
+             f"{FLOOR_REPEATS} single-thread copies of {FLOOR_BYTES_PER_PIXEL} B per frame pixel in the same process. "
+             "Times: wall clock, all numba threads, the first `steps` samples of the traversal.", "",
+             "| case | n_s | steps | ms/MP-sample | floor ms/MP | ratio | optimum ms/MP-sample | warp/optimum | "
+             "tiles searched | flow requested | peak MiB | MiB/MP | state MiB |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in scale["rows"]:
+        if "error" in r:
+            lines.append(f"| {r['label']} | {r['error']} |||||||||||")
+            continue
+        lines.append(f"| {r['label']} | {r['n_samples']} | {r['steps_replayed']} | {r['ms_per_mp_sample']:.1f} | "
+                     f"{r['floor_ms_per_mp']:.1f} | {r['ratio']:.1f} | {r['optimum_ms_per_mp_sample']:.1f} | "
+                     f"{r['warp_over_optimum']:.2f} | {r['tiles_searched']:.2f} | {r['requested']:.2f} | "
+                     f"{r['peak_rss_mib']:.0f} | {r['peak_mib_per_mp']:.0f} | {r['state_mib']:.0f} |")
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m tools.bench.scale", description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="garden 512x512 only")
+    ap.add_argument("--out", type=Path, default=Path("out/bench"), help="folder for scenes and scale.json / scale.md")
+    ap.add_argument("--case", nargs=4, metavar=("SHOT", "WxH", "P", "STEPS"), help=argparse.SUPPRESS)
+    ap.add_argument("--compile", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.compile:
+        print(json.dumps(_compile_probe()))
+        return 0
+    if args.case:
+        shot, res, p, steps = args.case
+        w, h = (int(v) for v in res.split("x"))
+        print(json.dumps(run_case(ScaleCase(shot, w, h, float(p), int(steps)), args.out)))
+        return 0
+    import usd_plugin  # noqa: F401  (registers the schema before the children author stages)
+
+    result = run(args.quick, args.out)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "scale.json").write_text(json.dumps(result, indent=2))
+    (args.out / "scale.md").write_text("\n".join(markdown_lines(result)[1:]) + "\n")
+    print(f"wrote {args.out / 'scale.json'}, {args.out / 'scale.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
