@@ -15,7 +15,7 @@ def test_a_small_case_reports_cost_against_the_floor_and_the_optimum(tmp_path):
     row = scale.run_case(ScaleCase("vehicle", 32, 24, 1.0, steps=3), tmp_path)
     assert row["width"] == 32 and row["height"] == 24 and 1 <= row["steps_replayed"] <= 3
     assert row["steps_replayed"] == min(3, row["n_samples"])
-    for key in ("floor_ms_per_mp", "ms_per_mp_sample", "optimum_ms_per_mp_sample", "peak_rss_mib"):
+    for key in ("floor_ms_per_mp", "ms_per_mp_sample", "optimum_ms_per_mp_sample", "peak_rss_mib", "replay_fixed_ms"):
         assert math.isfinite(row[key]) and row[key] > 0, key
     assert row["ratio"] == pytest.approx(row["ms_per_mp_sample"] / row["floor_ms_per_mp"])
     assert row["warp_over_optimum"] == pytest.approx(row["ms_per_mp_sample"] / row["optimum_ms_per_mp_sample"])

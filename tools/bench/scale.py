@@ -9,7 +9,9 @@ is its own): build the root LDI, flow model and plan (:func:`tools.bake.build_fl
   written once), in ms per megapixel;
 - ``ms_per_mp_sample``: the CPU executor's wall time per sample (all numba threads) over the
   frame's megapixels, on the first ``steps`` samples of the traversal (a valid progressive
-  prefix; the whole plan when it is shorter), and ``ratio`` = that over the floor;
+  prefix; the whole plan when it is shorter), and ``ratio`` = that over the floor. The time of
+  a one-sample replay (``replay_fixed_ms``: layer sorting, buffers, the root sample) is taken
+  apart; a plan of one sample reports it as its per-sample time;
 - ``optimum_ms_per_mp_sample`` and ``warp_over_optimum``: the theoretical-optimum pass
   (:mod:`gpu.competitors.optimum`) on the same prefix;
 - ``peak_rss_mib`` after the build and after the replays (``resource.getrusage``: the child's
@@ -127,16 +129,11 @@ def run_case(case: ScaleCase, out: Path) -> dict:
     floor = floor_ms_per_mp(n_px)
     frac = min(1.0, case.steps / plan.n_samples)
     stats: dict = {}
-    t = time.perf_counter()
-    CpuExecutor(premultiplied=True).replay(ldi, model, plan, progressive=frac, stats=stats)
-    warp_ms = 1e3 * (time.perf_counter() - t) / stats["steps"]
-    ostats: dict = {}
-    t = time.perf_counter()
-    OptimumPass(premultiplied=True).replay(ldi, model, plan, progressive=frac, stats=ostats)
-    opt_ms = 1e3 * (time.perf_counter() - t) / ostats["steps"]
+    fixed_ms, warp_ms = _per_sample_ms(CpuExecutor(premultiplied=True), ldi, model, plan, frac, stats)
+    _, opt_ms = _per_sample_ms(OptimumPass(premultiplied=True), ldi, model, plan, frac, {})
     row = {**asdict(case), "effects": ",".join(effects.names), "n_samples": plan.n_samples, "plan_p": float(plan.p),
            "steps_replayed": stats["steps"], "threads": numba.get_num_threads(), "build_s": build_s,
-           "kernel_load_s": warm_s, "floor_ms_per_mp": floor, "ms_per_sample": warp_ms,
+           "kernel_load_s": warm_s, "floor_ms_per_mp": floor, "replay_fixed_ms": fixed_ms, "ms_per_sample": warp_ms,
            "ms_per_mp_sample": warp_ms / mp, "ratio": warp_ms / mp / floor, "optimum_ms_per_mp_sample": opt_ms / mp,
            "warp_over_optimum": warp_ms / opt_ms, "tiles_searched": stats["tile_searched_fraction"],
            "requested": stats["requested_fraction"],
@@ -145,6 +142,22 @@ def run_case(case: ScaleCase, out: Path) -> dict:
            "peak_rss_mib": _peak_rss_mib()}
     row["peak_mib_per_mp"] = row["peak_rss_mib"] / mp
     return row
+
+
+def _per_sample_ms(executor, ldi, model, plan, frac: float, stats: dict) -> tuple[float, float]:
+    """(fixed ms of a replay, ms per further sample): a replay of the root sample alone, then of
+    the prefix ``frac``; the per-sample cost is the difference over the extra samples (the
+    one-sample replay's time when the plan has one sample). ``stats`` gets the prefix's."""
+    t = time.perf_counter()
+    executor.replay(ldi, model, plan, progressive=1.0 / plan.n_samples)
+    fixed = 1e3 * (time.perf_counter() - t)
+    t = time.perf_counter()
+    executor.replay(ldi, model, plan, progressive=frac, stats=stats)
+    total = 1e3 * (time.perf_counter() - t)
+    n = stats["steps"]
+    if n > 1 and total > fixed:
+        return fixed, (total - fixed) / (n - 1)
+    return fixed, total / n  # one sample, or timing noise larger than the samples' cost
 
 
 def _child(args: list[str], env: dict | None = None, timeout: float = CASE_TIMEOUT_S) -> dict:
@@ -212,16 +225,17 @@ def markdown_lines(scale: dict) -> list[str]:
              f"{FLOOR_REPEATS} single-thread copies of {FLOOR_BYTES_PER_PIXEL} B per frame pixel in the same process. "
              "Times: wall clock, all numba threads, the first `steps` samples of the traversal.", "",
              "| case | n_s | steps | ms/MP-sample | floor ms/MP | ratio | optimum ms/MP-sample | warp/optimum | "
-             "tiles searched | flow requested | peak MiB | MiB/MP | state MiB |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "tiles searched | flow requested | peak MiB | MiB/MP | state MiB | replay fixed ms |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in scale["rows"]:
         if "error" in r:
-            lines.append(f"| {r['label']} | {r['error']} |||||||||||")
+            lines.append(f"| {r['label']} | {r['error']} ||||||||||||")
             continue
         lines.append(f"| {r['label']} | {r['n_samples']} | {r['steps_replayed']} | {r['ms_per_mp_sample']:.1f} | "
                      f"{r['floor_ms_per_mp']:.1f} | {r['ratio']:.1f} | {r['optimum_ms_per_mp_sample']:.1f} | "
                      f"{r['warp_over_optimum']:.2f} | {r['tiles_searched']:.2f} | {r['requested']:.2f} | "
-                     f"{r['peak_rss_mib']:.0f} | {r['peak_mib_per_mp']:.0f} | {r['state_mib']:.0f} |")
+                     f"{r['peak_rss_mib']:.0f} | {r['peak_mib_per_mp']:.0f} | {r['state_mib']:.0f} | "
+                     f"{r.get('replay_fixed_ms', float('nan')):.0f} |")
     return lines
 
 
