@@ -79,6 +79,11 @@ from usd_plugin.errors import MinwarpError
 
 SEARCH_MODES = ex.SEARCH_MODES
 
+#: pixel-layers (frame pixels x LDI layers x flow layers) up to which a replay runs on one thread
+#: (threads unset): each kernel of a step is a parallel region, and on 2 shared cores waking the
+#: second thread cost more than a 64 x 64 step (25 against 1.5 ms per sample, bouncing cubes)
+SMALL_WORK = 1 << 18
+
 _KAPPA = ex.DISTANCE_WEIGHT
 _INF = np.inf
 
@@ -551,7 +556,8 @@ class CpuExecutor:
     ``search``: 'occlusion' (Alg. 2) or 'direct' (Alg. 1); ``sort_layers``: per-pixel layer
     sorting (§5.3.3); ``subpixel``: sub-pixel colour fetch; ``skip_tiles``: use the plan's tile
     clusters (False searches every tile at every step); ``on_sample(state)``: called after each
-    step with a :class:`SampleState`; ``threads``: numba threads (None: numba's default);
+    step with a :class:`SampleState`; ``threads``: numba threads (None: numba's default, one
+    thread for frames up to :data:`SMALL_WORK` pixel-layers);
     ``premultiplied``: premultiply RGB by alpha in the result (default straight RGB).
     """
 
@@ -573,10 +579,19 @@ class CpuExecutor:
     def replay(self, ldi: Ldi, flow: FlowModel, plan: Plan, progressive: float = 1.0,
                stats: dict | None = None) -> dict[str, np.ndarray]:
         """Replay ``plan`` (see the module docstring and :mod:`gpu.warp` for the pass)."""
+        threads_before = numba.get_num_threads()
+        try:
+            return self._replay(ldi, flow, plan, progressive, stats)
+        finally:
+            numba.set_num_threads(threads_before)
+
+    def _replay(self, ldi, flow, plan, progressive, stats):
         from gpu import warp
 
         if self.threads is not None:
             numba.set_num_threads(int(self.threads))
+        elif ldi.depth.size * max(1, flow.n_layers) <= SMALL_WORK:
+            numba.set_num_threads(1)  # a small frame: waking threads costs more than the work
         t_start = time.perf_counter()
         ex.check_plan(plan, flow)
         scene = ex.prepare(ldi, flow, sort=self.sort_layers)
