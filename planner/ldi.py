@@ -16,6 +16,7 @@ import numpy as np
 
 from flowschema.ldi import Ldi
 from planner.camera import ThinLensCamera
+from planner.progress import Progress
 from planner.raytrace import Hits, RayScene
 from planner.shading import albedo_at, shade, shaded_lights
 from usd_plugin.snapshot import SceneSnapshot
@@ -35,11 +36,14 @@ def render_ldi(
     dome_samples: int = DOME_SAMPLES,
     seed: int = 0,
     ray_scene: RayScene | None = None,
+    log=None,
 ) -> Ldi:
     """The root LDI of ``snapshot`` at ``width x height`` with up to ``max_layers`` layers.
 
     ``snapshot`` must be taken at the root time (shutter centre). ``frame`` is the frame whose
-    shutter interval the root time belongs to (default: the snapshot time).
+    shutter interval the root time belongs to (default: the snapshot time). ``log``: progress
+    lines with an estimate while the texels are shaded, when that takes more than a few seconds
+    (:class:`planner.progress.Progress`; 1024² lit with shadow rays takes ~15 s here).
     """
     if max_layers < 1:
         raise ValueError("max_layers must be >= 1")
@@ -53,6 +57,7 @@ def render_ldi(
     n_layers = max(1, len(layers))
     out = _empty_ldi_arrays(n_layers, height, width, n_l)
     rng = np.random.default_rng(seed)
+    progress = Progress("LDI shading", sum(int(np.count_nonzero(h.hit)) for h in layers), log, unit="texels")
     for k, hits in enumerate(layers):
         idx = np.nonzero(hits.hit)[0]
         sub = _subset(hits, idx)
@@ -82,6 +87,8 @@ def render_ldi(
             values["visibility"] = sh.visibility
         for name, value in values.items():
             _pixels(out[name], k)[idx] = value
+        progress.update(progress.done + idx.size)
+    progress.close()
     return Ldi(
         **out,
         camera=snapshot.camera,

@@ -103,7 +103,7 @@ def build_flow(scene_path, settings: BakeSettings, views: str = "none", log=prin
     seconds["guard"], t = time.perf_counter() - t, time.perf_counter()
     ctx = dataclasses.replace(ctx, shot=shot.guarded(width, height, guard.pixels))
     ldi = render_ldi(guard.widen(snap), *guard.extended, s.layers, s.shading, shot.frame, str(scene_path),
-                     seed=s.seed, ray_scene=guard.ray_scene)
+                     seed=s.seed, ray_scene=guard.ray_scene, log=log)
     ldi.extra["guard_band"] = guard.pixels
     seconds["shading"], t = time.perf_counter() - t, time.perf_counter()
     shadows = shadow_layers_needed(ldi, domain) if effects.shadows else []
