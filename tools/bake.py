@@ -19,22 +19,18 @@ from usd_plugin.errors import MinwarpError
 
 BACKENDS = ("auto", "gl", "cpu")
 
-#: CPU executor (numba) replay cost model, per sample:
-#: ``CPU_MS_PER_STEP + every x CPU_NS_PER_PIXEL_SAMPLE + searched x (CPU_NS_PER_SEARCHED_PIXEL +
-#: (2r + 1)^2 CPU_NS_PER_SEARCH_CANDIDATE)`` with every / searched the flow-layer pixels of
-#: :func:`planner.plan.replay_work` and r = ceil(p) the search radius.
-#: Source: DESIGN.md's idle figures of this machine kind (2 cores, 4ebb94c, albedo: garden 512^2
-#: 92 ms per sample, Space Station 512^2 69 ms, garden 1024^2 at p = 4 1010 ms), with the
-#: replay_work of the same plans (re-baked on this branch: n_s 1506 / 14936 / 364, as there;
-#: 465 k / 191 k / 1.83 M searched pixels per step of 1.05 M / 1.05 M / 4.19 M), and the split
-#: between the per-step and the per-pixel cost from CPU replays of garden at 64^2, 128^2 and
-#: 256^2 measured on this branch (41 ms + 99 ns per pixel and 7.5 ms + 28 ns per candidate at
-#: load average 7.5, i.e. ~3x the idle cost). The model gives 90 / 67 / 1010 ms for the three
-#: idle figures; on a machine shared with other jobs, expect up to ~3x longer.
-CPU_MS_PER_STEP = 16.0
-CPU_NS_PER_PIXEL_SAMPLE = 33.0
-CPU_NS_PER_SEARCHED_PIXEL = 36.0
-CPU_NS_PER_SEARCH_CANDIDATE = 5.3
+#: CPU executor (numba, :mod:`gpu.warp`) replay cost model, per sample:
+#: ``CPU_MS_PER_STEP + searched x (CPU_NS_PER_SEARCHED_PIXEL + (2r + 1) CPU_NS_PER_SEARCH_RADIUS)``
+#: with ``searched`` the flow-layer pixels of the tiles that update at the step
+#: (:func:`planner.plan.replay_work`; tiles that do not update cost nothing since the tile pass)
+#: and r = ceil(p) the search radius (the occlusion-aware search scatters each parent entry to
+#: the pixels it can reach: linear in r). Source: the five `make demo` replays on this machine kind
+#: (2 cores, three other jobs running, December 2026): 2.7-16.3 ms per step against 19 k-142 k
+#: searched pixels at r = 1 fit 0.6 ms + 111 ns per searched pixel within 20 %; the growth with r
+#: from garden 512² (search 23 / 26 / 30 ms per step at p = 1 / 2 / 4, one thread).
+CPU_MS_PER_STEP = 0.6
+CPU_NS_PER_SEARCHED_PIXEL = 100.0
+CPU_NS_PER_SEARCH_RADIUS = 4.0
 #: GL runtime on a hardware GPU, nanoseconds per image pixel and sample: the paper's ~0.5 ms per
 #: 1-megapixel sample (DESIGN.md "Performance model"); not measured here (no GPU on this machine)
 GL_NS_PER_PIXEL_SAMPLE = 0.5
@@ -149,12 +145,12 @@ def predict_replay_seconds(plan, n_flow_layers: int, height: int, width: int, ex
     from planner.plan import replay_work
 
     steps = n_progressive_steps(plan.n_samples, progressive)
-    every, searched = replay_work(plan, n_flow_layers, height, width, steps)
+    _, searched = replay_work(plan, n_flow_layers, height, width, steps)
     if executor == "gl":
         return 1e-9 * steps * height * width * GL_NS_PER_PIXEL_SAMPLE
     r = search_radius(plan.p)
-    per_searched = CPU_NS_PER_SEARCHED_PIXEL + (2 * r + 1) ** 2 * CPU_NS_PER_SEARCH_CANDIDATE
-    return 1e-3 * steps * CPU_MS_PER_STEP + 1e-9 * (every * CPU_NS_PER_PIXEL_SAMPLE + searched * per_searched)
+    per_searched = CPU_NS_PER_SEARCHED_PIXEL + (2 * r + 1) * CPU_NS_PER_SEARCH_RADIUS
+    return 1e-3 * steps * CPU_MS_PER_STEP + 1e-9 * searched * per_searched
 
 
 def slow_replay_warning(predicted: float, plan, executor: str, res: tuple[int, int]) -> str | None:
