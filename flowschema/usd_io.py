@@ -411,37 +411,52 @@ def probe_layer(path) -> None:
     path = Path(path)
     if not hasattr(os, "fork") or not path.is_file():
         return
+    read_end, write_end = os.pipe()
     pid = os.fork()
-    if pid == 0:  # the child: no output, no cleanup handlers, just an exit status
+    if pid == 0:  # the child: no output, no cleanup handlers, just an exit status (and a reason)
+        os.close(read_end)
+        code, reason = 0, b""
         try:
             faulthandler.disable()  # a crash is the parent's to report, in one line
             devnull = os.open(os.devnull, os.O_WRONLY)
             os.dup2(devnull, 1)
             os.dup2(devnull, 2)
             inherited = int(Path("/proc/self/statm").read_text().split()[0]) * os.sysconf("SC_PAGE_SIZE")
-            resource.setrlimit(resource.RLIMIT_AS, (inherited + PROBE_MEMORY, inherited + PROBE_MEMORY))
+            _, hard = resource.getrlimit(resource.RLIMIT_AS)
+            limit = inherited + PROBE_MEMORY if hard == resource.RLIM_INFINITY else min(hard, inherited + PROBE_MEMORY)
+            resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
             info(path)
-            os._exit(0)
         except MemoryError:
-            os._exit(3)
-        except BaseException:  # noqa: BLE001 - the caller's read reports ordinary errors
-            os._exit(2)
+            code = 3
+        except MinwarpError:
+            code = 2  # an ordinary bad input: the caller's own read says what is wrong
+        except BaseException as err:  # noqa: BLE001 - what would be a traceback in the caller
+            code, reason = 4, " ".join(f"{type(err).__name__}: {err}".split())[:300].encode()
+        os.write(write_end, reason)
+        os._exit(code)
+    os.close(write_end)
     deadline = time.monotonic() + PROBE_SECONDS
-    while True:
-        done, status = os.waitpid(pid, os.WNOHANG)
-        if done:
-            break
-        if time.monotonic() > deadline:
-            os.kill(pid, signal.SIGKILL)
-            os.waitpid(pid, 0)
-            raise MinwarpError(f"{path}: USD did not finish reading this layer in {PROBE_SECONDS:.0f} s: "
-                               f"the file is corrupt")
-        time.sleep(0.005)
+    try:
+        while True:
+            done, status = os.waitpid(pid, os.WNOHANG)
+            if done:
+                break
+            if time.monotonic() > deadline:
+                os.kill(pid, signal.SIGKILL)
+                os.waitpid(pid, 0)
+                raise MinwarpError(f"{path}: USD did not finish reading this layer in {PROBE_SECONDS:.0f} s: "
+                                   f"the file is corrupt")
+            time.sleep(0.005)
+        reason = os.read(read_end, 4096).decode("utf-8", "replace")
+    finally:
+        os.close(read_end)
     if os.WIFSIGNALED(status):
         name = signal.Signals(os.WTERMSIG(status)).name
         raise MinwarpError(f"{path}: usd-core crashed reading this layer ({name}): the file is corrupt")
     if os.WEXITSTATUS(status) == 3:
         raise MinwarpError(f"{path}: reading this layer needs more than {PROBE_MEMORY >> 30} GiB: the file is corrupt")
+    if os.WEXITSTATUS(status) == 4:
+        raise MinwarpError(f"{path}: the layer could not be read ({reason}): the file is corrupt")
 
 
 def _one_line_usd_errors(read):

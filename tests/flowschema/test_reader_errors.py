@@ -219,3 +219,26 @@ def test_the_probe_turns_a_crash_a_hang_and_a_memory_blow_up_into_one_line(plans
         usd_io.probe_layer(plans[0])
     monkeypatch.undo()
     usd_io.probe_layer(plans[0])  # a good layer passes
+
+
+def test_the_probe_works_under_a_tighter_address_space_limit(tmp_path):
+    """A farm (or the fuzzer) may already cap the address space below what the probe would ask
+    for: the probe stays within that cap and still catches the crash (it used to fail to set its
+    own limit, wave the layer through, and let the caller crash)."""
+    import subprocess
+    import sys
+
+    bad = tmp_path / "plan.usdc"
+    shutil.copy(DATA / "usd_core_segfault.usdc", bad)
+    script = (
+        "import os, resource, sys\n"
+        "from tools.cli import main\n"
+        "import flowschema.usd_io, flowschema.ldi, pxr.Usd, tools.bake  # loaded before the cap\n"
+        "vm = int(open('/proc/self/statm').read().split()[0]) * os.sysconf('SC_PAGE_SIZE')\n"
+        "resource.setrlimit(resource.RLIMIT_AS, (vm + (2 << 30), vm + (2 << 30)))\n"
+        f"sys.exit(main(['info', {str(bad)!r}]))\n"
+    )
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120,
+                       cwd=Path(__file__).resolve().parents[2])
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip().splitlines() == [r.stderr.strip()] and "crashed" in r.stderr
