@@ -154,10 +154,42 @@ def _cases():
     return out
 
 
+class _ReferenceGather:
+    """The per-pixel gather kernels of :mod:`gpu.cpu` (``_jacobian``, ``_search`` with
+    ``_refine``), which the tile pass of :mod:`gpu.warp` replaced on the replay path and which
+    stay as the reference its NNFs are tested against (tests/gpu/test_warp.py): one step from
+    the root (identity NNF) to the plan's sample 1, in the occlusion-aware and the direct mode.
+    "Images" are the NNFs (as float32: finite by construction)."""
+
+    def replay(self, ldi, flow, plan):
+        import numpy as np
+
+        from gpu import cpu
+        from gpu import executor as ex
+
+        n_f, h, w = flow.valid.shape
+        n = h * w
+        f = np.ascontiguousarray(flow.evaluate(plan.samples[min(1, plan.n_samples - 1)], np.float32).reshape(n_f, n, 3))
+        valid = np.ascontiguousarray(flow.valid.reshape(n_f, n))
+        jac, cand = np.empty((n_f, n, 4), np.float32), np.empty((n_f, n, 4), np.float32)
+        cpu._jacobian(f, valid, jac, cand, h, w, ex.JACOBIAN_JUMP, ex.M_MIN, ex.M_MAX)
+        parent = np.where(valid, np.arange(n, dtype=np.int32)[None, :], -1).astype(np.int32)
+        parent_depth = np.ascontiguousarray(flow.root[..., 2].reshape(n_f, n), np.float32)
+        tile = 16
+        active = np.ones((-(-h // tile), -(-w // tile)), np.uint8)
+        out = {}
+        for mode in ("occlusion", "direct"):
+            nnf, depth = np.empty((n_f, n), np.int32), np.empty((n_f, n), np.float32)
+            cpu._search(cand, parent, parent_depth, nnf, depth, active, h, w, tile, ex.search_radius(plan.p),
+                        ex.SEARCH_MODES.index(mode), ex.DISTANCE_WEIGHT)
+            out[f"nnf_{mode}"] = nnf.astype(np.float32)
+        return out
+
+
 def _executors():
     """[(name, executor)]: the CPU executor in every search mode (and with its options off),
     every numba competitor (point, grid, quad-tree at two root sizes, direct in both searches,
-    optimum)."""
+    optimum), and the reference gather kernels of gpu.cpu (:class:`_ReferenceGather`)."""
     from gpu.competitors.direct import DirectSearch
     from gpu.competitors.grid import GridWarp
     from gpu.competitors.optimum import OptimumPass
@@ -170,7 +202,8 @@ def _executors():
     out.append(("cpu_plain", CpuExecutor(sort_layers=False, subpixel=False, skip_tiles=False)))
     out += [("point", PointSplat()), ("grid", GridWarp()), ("quadtree", QuadtreeWarp()),
             ("quadtree_4", QuadtreeWarp(root_size=4)), ("direct", DirectSearch()),
-            ("direct_alg1", DirectSearch(search="direct")), ("optimum", OptimumPass())]
+            ("direct_alg1", DirectSearch(search="direct")), ("optimum", OptimumPass()),
+            ("reference_gather", _ReferenceGather())]
     return out
 
 
