@@ -4,9 +4,9 @@ RGBA is premultiplied: RGB is the pixel's average radiance over all its samples 
 as black), A the fraction of samples that hit a surface (coverage), which is what a compositor
 needs to merge the render over a plate. The EXR carries ``oiio:ColorSpace = lin_rec709_scene``
 (the colour-interop attribute); the PNG is sRGB-encoded, clamped to [0, 1].
-``write_exr`` / ``write_png`` write one file atomically (:mod:`flowschema.atomic`); the
-``encode_*`` functions write straight to the path they are given, for callers that commit several
-files at once.
+``write_exr`` writes one file atomically (:mod:`flowschema.atomic`); the ``encode_*`` functions
+write straight to the path they are given, for callers that commit several files at once
+(:func:`gpu.outputs.write_outputs`).
 """
 
 from __future__ import annotations
@@ -39,11 +39,6 @@ def write_exr(path, rgba: np.ndarray, metadata: dict[str, str] | None = None) ->
     return write_atomically(path, lambda tmp: encode_exr(tmp, rgba, metadata))
 
 
-def write_png(path, rgba: np.ndarray) -> Path:
-    """sRGB 8-bit PNG preview of linear premultiplied RGBA, composited over black, atomically."""
-    return write_atomically(path, lambda tmp: encode_png(tmp, rgba))
-
-
 def encode_exr(path, rgba: np.ndarray, metadata: dict[str, str] | None = None) -> None:
     """:func:`write_exr`'s file, written in place at ``path`` (no temporary, no rename)."""
     rgba = np.ascontiguousarray(rgba, np.float32)
@@ -60,7 +55,8 @@ def encode_exr(path, rgba: np.ndarray, metadata: dict[str, str] | None = None) -
 
 
 def encode_png(path, rgba: np.ndarray, attributes: dict[str, str] | None = None) -> None:
-    """:func:`write_png`'s file (with extra string ``attributes``), written in place at ``path``."""
+    """sRGB 8-bit PNG preview of linear premultiplied RGBA (composited over black), with extra string
+    ``attributes``, written in place at ``path``."""
     rgba = np.asarray(rgba, np.float64)
     out = np.round(srgb_encode(rgba[..., :3]) * 255.0).astype(np.uint8)
     h, w = out.shape[:2]
