@@ -91,7 +91,9 @@ def commit(jobs: Iterable[tuple[Path, Writer]]) -> list[Path]:
         for tmp, _ in staged:
             _remove(tmp)
         if isinstance(err, OSError):
-            raise _write_error(Path(getattr(err, "filename", None) or jobs[0][0]), err) from None
+            name = getattr(err, "filename", None)
+            final_of = {str(tmp): final for tmp, final in staged}  # the user's file, never the temporary
+            raise _write_error(final_of.get(str(name), Path(name) if name else jobs[0][0]), err) from None
         raise
     return placed
 
