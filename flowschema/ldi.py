@@ -224,11 +224,12 @@ def _check_finite(ldi: "Ldi", where: str) -> None:
     if not np.all(np.isfinite(ldi.camera.world_from_camera)) or not all(
             np.isfinite(v) for v in (ldi.time, ldi.frame, *ldi.camera.clipping_range)):
         raise MinwarpError(f"{where}: non-finite camera, time or frame in the LDI header")
-    bad_depth = np.isnan(ldi.depth) | (np.isinf(ldi.depth) & ldi.coverage)
+    bad_depth = np.isnan(ldi.depth) | (np.isinf(ldi.depth) & ldi.coverage) | (~np.isinf(ldi.depth) & ~ldi.coverage)
     if bad_depth.any():
         k, y, x = np.argwhere(bad_depth)[0]
-        raise MinwarpError(f"{where}: layer{k} depth Z is {ldi.depth[k, y, x]} at pixel ({x}, {y}) of a covered texel "
-                           f"({int(bad_depth.sum())} texels): only an empty texel's depth may be infinite")
+        what = "a covered" if ldi.coverage[k, y, x] else "an empty"
+        raise MinwarpError(f"{where}: layer{k} depth Z is {ldi.depth[k, y, x]} at pixel ({x}, {y}) of {what} texel "
+                           f"({int(bad_depth.sum())} texels): a covered texel's depth is finite, an empty one's infinite")
     for name in ("color", "position", "normal", "albedo", "bary", "irradiance", "visibility"):
         values = getattr(ldi, name)
         covered = ldi.coverage.reshape(ldi.coverage.shape + (1,) * (values.ndim - 3))

@@ -34,7 +34,9 @@ repeats. Writing and reading refuse anything else with a MinwarpError.
 
 A plan layer and its side-cars share a content id (:func:`content_id`, SHA-256 of the side-cars'
 pixels): ``customData["minwarp:contentId"]`` on ``/MinwarpPlan`` and ``minwarp:contentId`` in each
-side-car's metadata. Reading compares them, so a side-car of another plan is refused. Reading
+side-car's metadata. Reading compares them, so a side-car of another plan is refused, and
+recomputes the id from the pixels read, so a corrupt pixel (an uncompressed EXR chunk has no
+checksum) is refused too (~1 s per megapixel of plan at SHA-256's ~0.7 GB/s here). Reading
 also refuses attributes whose authored type is not the schema's, and non-finite values where
 the format gives them no meaning (plan samples, bounds and weights; flow of valid pixels; the
 LDI of covered texels); last, it compares ``customData["minwarp:digest"]`` (:func:`values_digest`)
@@ -207,7 +209,7 @@ def content_id(*side_cars: tuple[list, dict]) -> str:
         digest.update(json.dumps(header, sort_keys=True, default=str).encode() + b"\0")
         for name, channels in parts:
             digest.update(name.encode() + b"\0")
-            for cname, arr in channels.items():
+            for cname, arr in sorted(channels.items()):  # OpenEXR reads channels back sorted by name
                 arr = np.ascontiguousarray(arr)
                 digest.update(f"{cname}:{arr.dtype.str}:{arr.shape}".encode() + b"\0")
                 digest.update(memoryview(arr).cast("B"))
@@ -602,7 +604,11 @@ def _read_flow(path):
     ldi = dataclasses.replace(ldi, scene_path=meta["scene_path"])
     _check_layer_sources(meta["flow_layers"], ldi.layer_count, len(ldi.light_paths),
                          f"{path}: {model.GetPath()}.minwarp:flow:layerSources")
-    flow = _read_flow_model(path, plan, model, meta, ldi.depth.shape[1:])
+    flow, flow_parts, flow_meta = _read_flow_model(path, plan, model, meta, ldi.depth.shape[1:])
+    expected = plan.GetCustomDataByKey(CONTENT_ID)
+    if expected is not None and content_id((ldi_parts, ldi_meta), (flow_parts, flow_meta)) != expected:
+        raise MinwarpError(f"{path}: the side-cars' pixels do not match the layer's content id ({CONTENT_ID}): "
+                           f"a side-car is corrupt; bake the plan again")
     return stage, plan, model, ldi, flow, meta
 
 
@@ -632,7 +638,8 @@ def _check_content_id(path, plan, side_car: str, side_meta: dict) -> None:
                            f"the layer's is {expected or 'none'}): bake the plan again or restore its side-cars")
 
 
-def _read_flow_model(path, plan, model, meta, hw) -> FlowModel:
+def _read_flow_model(path, plan, model, meta, hw) -> tuple[FlowModel, list, dict]:
+    """The flow model of the layer, with the side-car's parts and metadata as read."""
     domain = _domain(plan, path)
     k, sources = meta["n_pilots"], meta["flow_layers"]
     pilots = np.array(_req(model, "minwarp:flow:pilots", path), np.float64)
@@ -694,7 +701,7 @@ def _read_flow_model(path, plan, model, meta, hw) -> FlowModel:
         kernel=str(_req(model, "minwarp:flow:kernel", path)),
         layer_sources=tuple(sources),
         time_kinks=tuple(float(k) for k in _req(model, "minwarp:flow:timeKinks", path)),
-    )
+    ), parts, side_meta
 
 
 @_one_line_usd_errors

@@ -242,3 +242,17 @@ def test_the_probe_works_under_a_tighter_address_space_limit(tmp_path):
                        cwd=Path(__file__).resolve().parents[2])
     assert r.returncode == 2, r.stderr
     assert r.stderr.strip().splitlines() == [r.stderr.strip()] and "crashed" in r.stderr
+
+
+def test_a_plausible_changed_pixel_is_caught_by_the_recomputed_content_id(plans, tmp_path, capsys):
+    """A flipped bit in an uncompressed EXR chunk (no checksum) that leaves a plausible value: the
+    content id is recomputed from the pixels read, so it is one line, not a different image."""
+    plan = _copy(plans[0], tmp_path)
+    side = plan.with_name("a.flow.exr")
+    parts, meta = exr_io.read_parts(side)
+    channels = parts[0][1]
+    y, x = np.argwhere(channels["valid"] != 0)[0]
+    channels["root.X"][y, x] += 0.25  # still finite, still inside the frame
+    exr_io.write_parts(side, parts, meta)  # the header (and its own digest) stay valid
+    _one_line_error(capsys, ["replay", str(plan), "--backend", "cpu", "-o", str(tmp_path / "o.exr")],
+                    "do not match the layer's content id")
