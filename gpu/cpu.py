@@ -630,7 +630,7 @@ class CpuExecutor:
         states: dict[int, np.ndarray] = {}
         timing = {"request": 0.0, "search": 0.0, "shade": 0.0, "aggregate": 0.0}
         tiles_searched = tiles_total = requested = 0
-        live, peak = 0, 0
+        peak = 0
         splat_buf = None
 
         for step in ex.traversal(plan, n_steps):

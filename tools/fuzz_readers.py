@@ -383,8 +383,6 @@ def _ldi_problems(ldi) -> list[str]:
 
 
 def _flow_problems(flow) -> list[str]:
-    from usd_plugin.validators import layer_source_problems
-
     p = []
     dom = flow.domain
     if not _finite(dom.lo) or not _finite(dom.hi) or not all(lo < hi for lo, hi in zip(dom.lo, dom.hi)):
@@ -584,7 +582,7 @@ _NUMERIC = ("int", "float", "double", "half", "uint", "int64", "uint64")
 
 def mutate_value(rng, base: Base, work: Path) -> dict:
     """One edit of ``work/plan.usdc`` through pxr.Sdf (or a swapped side-car file); the description."""
-    from pxr import Sdf, Vt
+    from pxr import Sdf
 
     layer_path = work / f"{STEM}.usdc"
     layer = Sdf.Layer.FindOrOpen(str(layer_path))

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from pxr import Gf, UsdGeom
+from pxr import Gf
 
 from planner.effects import Effects
 from planner.ldi import render_ldi

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from pxr import UsdGeom
 
 from examples import _common as c
 from flowschema.images import read_rgba
