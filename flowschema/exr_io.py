@@ -52,15 +52,26 @@ def encode_parts(path, parts: list[tuple[str, dict[str, np.ndarray]]], metadata:
         raise MinwarpError(f"{path}: OpenEXR could not write the file ({' '.join(str(err).split())})") from None
 
 
-def read_parts(path) -> tuple[list[tuple[str, dict[str, np.ndarray]]], dict]:
+def read_parts(path, skip=(), visit=None) -> tuple[list[tuple[str, dict[str, np.ndarray]]], dict]:
     """Inverse of :func:`write_parts`: (parts, metadata). MinwarpError for a missing / bad file.
+
+    ``skip``: channel names not returned (in any part): their pixels are dropped as soon as the
+    file is decoded, so they cost memory only while it is read. ``visit(parts, metadata)``, if
+    given, sees every channel first (e.g. to hash the file's pixels, :func:`flowschema.usd_io.content_id`).
+    Channels are the decoder's own arrays (no copy).
 
     OpenEXR's Python binding reads a truncated or corrupt file "successfully", printing
     ``Warning: Exception raised reading pixel data`` and the library's own error lines instead
     of raising. Those lines are captured here: any of them makes the file unreadable, with the
     first one in the message and nothing on the terminal.
     """
-    return _read(Path(path), header_only=False)
+    parts, meta = _read(Path(path), header_only=False)
+    if visit is not None:
+        visit(parts, meta)
+    if skip:
+        skip = set(skip)
+        parts = [(name, {k: v for k, v in ch.items() if k not in skip}) for name, ch in parts]
+    return parts, meta
 
 
 def _read(path: Path, header_only: bool) -> tuple[list, dict]:
@@ -71,7 +82,7 @@ def _read(path: Path, header_only: bool) -> tuple[list, dict]:
     with captured_output() as said:
         try:
             f = OpenEXR.File(str(path), separate_channels=True, header_only=header_only)
-            parts = [] if header_only else [(p.name(), {k: np.array(c.pixels) for k, c in p.channels.items()})
+            parts = [] if header_only else [(p.name(), {k: np.asarray(c.pixels) for k, c in p.channels.items()})
                                             for p in f.parts]
             raw = f.parts[0].header.get("minwarp:metadata") if f.parts else None
             error = None

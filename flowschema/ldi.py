@@ -159,8 +159,12 @@ class Ldi:
         return cls.from_parts(parts, meta, str(path))
 
     @classmethod
-    def from_parts(cls, parts, meta: dict, where: str) -> "Ldi":
+    def from_parts(cls, parts, meta: dict, where: str, unread: tuple[str, ...] = ()) -> "Ldi":
         """The LDI in EXR ``parts`` with header ``meta`` (:func:`flowschema.exr_io.read_parts`).
+
+        ``unread``: fields of :data:`UNREAD_FIELDS` whose channels (:func:`unread_channels`) were
+        not read (the replay needs none of them): each becomes a read-only array of zeros of
+        its shape that holds no memory (stride 0).
 
         MinwarpError naming ``where`` for anything that is not an LDI of this format: a wrong
         format or version, missing parts, channels or header keys, parts of different sizes,
@@ -182,11 +186,12 @@ class Ldi:
             raise MinwarpError(f"{where}: the LDI file has no layers")
         try:
             n_lights = len(meta["light_paths"])
-            layers = [_layer_arrays(ch, n_lights) for _, ch in parts]
+            layers = [_layer_arrays(ch, n_lights, unread) for _, ch in parts]
             shapes = {l["depth"].shape for l in layers}
             if len(shapes) != 1:
                 raise MinwarpError(f"{where}: LDI layers differ in size ({sorted(shapes)})")
-            stack = {k: np.stack([l[k] for l in layers]) for k in layers[0]}
+            stack = {k: (np.broadcast_to(v, (len(layers),) + v.shape) if k in unread else np.stack([l[k] for l in layers]))
+                     for k, v in layers[0].items()}
             cam = dict(meta["camera"])
             cam["world_from_camera"] = np.asarray(cam["world_from_camera"], np.float64).reshape(4, 4)
             cam["clipping_range"] = tuple(float(v) for v in cam["clipping_range"])
@@ -243,7 +248,19 @@ def _check_finite(ldi: "Ldi", where: str) -> None:
 _UINT_CHANNELS = ("objectId", "primId")
 
 
-def _layer_arrays(ch: dict[str, np.ndarray], n_lights: int) -> dict[str, np.ndarray]:
+UNREAD_FIELDS = {"position": ("P.X", "P.Y", "P.Z"), "normal": ("N.X", "N.Y", "N.Z"), "prim_id": ("primId",),
+                 "bary": ("bary.u", "bary.v")}
+"""The LDI fields a replay never reads (the executors shade from colour, albedo, depth, coverage
+and the light channels; positions, normals and triangle ids serve the flow build), with their
+EXR channels: 36 of the 68 bytes per layer-pixel of an LDI without lights."""
+
+
+def unread_channels(fields) -> tuple[str, ...]:
+    """EXR channel names of the :data:`UNREAD_FIELDS` ``fields``."""
+    return tuple(c for f in fields for c in UNREAD_FIELDS[f])
+
+
+def _layer_arrays(ch: dict[str, np.ndarray], n_lights: int, unread=()) -> dict[str, np.ndarray]:
     for name, values in ch.items():  # the EXR pixel types the format fixes (a corrupt header can change them)
         want = np.uint32 if name in _UINT_CHANNELS else np.float32
         if values.dtype != want:
@@ -257,15 +274,16 @@ def _layer_arrays(ch: dict[str, np.ndarray], n_lights: int) -> dict[str, np.ndar
         for i, c in enumerate("RGB"):
             irr[..., li, i] = ch[f"light{li}.E.{c}"]
         vis[..., li] = ch[f"light{li}.V"]
+    zeros = lambda dtype, *tail: np.broadcast_to(np.zeros((), dtype), (h, w) + tail)  # noqa: E731  (no memory)
     return {
         "color": np.stack([ch[c] for c in "RGB"], axis=-1),
         "depth": ch["Z"],
-        "position": np.stack([ch[f"P.{c}"] for c in "XYZ"], axis=-1),
-        "normal": np.stack([ch[f"N.{c}"] for c in "XYZ"], axis=-1),
+        "position": zeros(np.float32, 3) if "position" in unread else np.stack([ch[f"P.{c}"] for c in "XYZ"], axis=-1),
+        "normal": zeros(np.float32, 3) if "normal" in unread else np.stack([ch[f"N.{c}"] for c in "XYZ"], axis=-1),
         "albedo": np.stack([ch[f"albedo.{c}"] for c in "RGB"], axis=-1),
         "object_id": obj.astype(np.int32),
-        "prim_id": np.where(empty, -1, ch["primId"].astype(np.int64)).astype(np.int32),
-        "bary": np.stack([ch["bary.u"], ch["bary.v"]], axis=-1),
+        "prim_id": zeros(np.int32) if "prim_id" in unread else np.where(empty, -1, ch["primId"].astype(np.int64)).astype(np.int32),
+        "bary": zeros(np.float32, 2) if "bary" in unread else np.stack([ch["bary.u"], ch["bary.v"]], axis=-1),
         "irradiance": irr,
         "visibility": vis,
     }

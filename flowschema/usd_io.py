@@ -71,7 +71,7 @@ from flowschema import atomic, exr_io
 from flowschema.captured import captured_output
 from flowschema.domain import SampleDomain
 from flowschema.flow import FlowModel
-from flowschema.ldi import Ldi
+from flowschema.ldi import UNREAD_FIELDS, Ldi, unread_channels
 from flowschema.plan_io import (check_schema_types, finite_or_error, plan_info, plan_values, read_plan_prim, read_timings,
                                 schema_value, timings_path)
 from usd_plugin import register as reg
@@ -205,15 +205,20 @@ def content_id(*side_cars: tuple[list, dict]) -> str:
     """
     digest = hashlib.sha256()
     for parts, metadata in side_cars:
-        header = {k: v for k, v in metadata.items() if k not in ("scene_path", CONTENT_ID)}
-        digest.update(json.dumps(header, sort_keys=True, default=str).encode() + b"\0")
-        for name, channels in parts:
-            digest.update(name.encode() + b"\0")
-            for cname, arr in sorted(channels.items()):  # OpenEXR reads channels back sorted by name
-                arr = np.ascontiguousarray(arr)
-                digest.update(f"{cname}:{arr.dtype.str}:{arr.shape}".encode() + b"\0")
-                digest.update(memoryview(arr).cast("B"))
+        _hash_side_car(digest, parts, metadata)
     return digest.hexdigest()[:32]
+
+
+def _hash_side_car(digest, parts: list, metadata: dict) -> None:
+    """Feed one side-car ``(parts, metadata)`` to ``digest`` as :func:`content_id` does."""
+    header = {k: v for k, v in metadata.items() if k not in ("scene_path", CONTENT_ID)}
+    digest.update(json.dumps(header, sort_keys=True, default=str).encode() + b"\0")
+    for name, channels in parts:
+        digest.update(name.encode() + b"\0")
+        for cname, arr in sorted(channels.items()):  # OpenEXR reads channels back sorted by name
+            arr = np.ascontiguousarray(arr)
+            digest.update(f"{cname}:{arr.dtype.str}:{arr.shape}".encode() + b"\0")
+            digest.update(memoryview(arr).cast("B"))
 
 
 def values_digest(*prims) -> str:
@@ -574,9 +579,16 @@ def read_flow(path) -> tuple[Ldi, FlowModel, dict]:
 
 
 @_one_line_usd_errors
-def read_plan(path):
-    """Read a layer written by :func:`write_plan`: ``(ldi, flow, plan, meta)``."""
-    stage, prim, model, ldi, flow, meta = _read_flow(path)
+def read_plan(path, ldi_fields: str = "all"):
+    """Read a layer written by :func:`write_plan`: ``(ldi, flow, plan, meta)``.
+
+    ``ldi_fields``: ``"all"``, or ``"replay"``: the LDI channels no executor reads
+    (:data:`flowschema.ldi.UNREAD_FIELDS`: positions, normals, triangle ids, barycentrics) are
+    dropped as the side-car is decoded (hashed first: the content id still covers every pixel),
+    and those fields hold zeros that take no memory."""
+    if ldi_fields not in ("all", "replay"):
+        raise ValueError(f"ldi_fields must be 'all' or 'replay', got {ldi_fields!r}")
+    stage, prim, model, ldi, flow, meta = _read_flow(path, tuple(UNREAD_FIELDS) if ldi_fields == "replay" else ())
     plan = read_plan_prim(prim, flow.domain, tuple(meta["resolution"]), str(path))
     plan.planning_seconds = read_timings(path)
     _check_digest(path, prim, model)
@@ -584,15 +596,21 @@ def read_plan(path):
     return ldi, flow, plan, meta
 
 
-def _read_flow(path):
-    """:func:`read_flow`'s work without the digest check: ``(stage, plan prim, flow prim, ldi, flow, meta)``."""
+def _read_flow(path, unread: tuple[str, ...] = ()):
+    """:func:`read_flow`'s work without the digest check: ``(stage, plan prim, flow prim, ldi, flow, meta)``.
+    ``unread``: LDI fields not loaded (:meth:`flowschema.ldi.Ldi.from_parts`)."""
     stage, plan, model = _open_plan(path)
     meta = _info(path, plan, model)
     layers = ldi_layer_names(plan)
     ldi_file = _ldi_side_car(path, plan)
-    ldi_parts, ldi_meta = _read_side_car(ldi_file, exr_io.read_parts)
+    expected = plan.GetCustomDataByKey(CONTENT_ID)
+    digest = hashlib.sha256()  # content_id, fed side-car by side-car as they are read
+    hash_ldi = (lambda parts, m: _hash_side_car(digest, parts, m)) if expected is not None else None
+    ldi_parts, ldi_meta = _read_side_car(
+        ldi_file, lambda local: exr_io.read_parts(local, skip=unread_channels(unread), visit=hash_ldi))
     _check_content_id(path, plan, ldi_file, ldi_meta)
-    ldi = Ldi.from_parts(ldi_parts, ldi_meta, ldi_file)
+    ldi = Ldi.from_parts(ldi_parts, ldi_meta, ldi_file, unread=unread)
+    del ldi_parts
     w, h = meta["resolution"]
     if (ldi.layer_count, ldi.width, ldi.height) != (len(layers), w, h):
         raise MinwarpError(f"{path}: LDI side-car holds {ldi.layer_count} layers of {ldi.width}x{ldi.height}, "
@@ -605,8 +623,10 @@ def _read_flow(path):
     _check_layer_sources(meta["flow_layers"], ldi.layer_count, len(ldi.light_paths),
                          f"{path}: {model.GetPath()}.minwarp:flow:layerSources")
     flow, flow_parts, flow_meta = _read_flow_model(path, plan, model, meta, ldi.depth.shape[1:])
-    expected = plan.GetCustomDataByKey(CONTENT_ID)
-    if expected is not None and content_id((ldi_parts, ldi_meta), (flow_parts, flow_meta)) != expected:
+    if expected is not None:
+        _hash_side_car(digest, flow_parts, flow_meta)
+    del flow_parts
+    if expected is not None and digest.hexdigest()[:32] != expected:
         raise MinwarpError(f"{path}: the side-cars' pixels do not match the layer's content id ({CONTENT_ID}): "
                            f"a side-car is corrupt; bake the plan again")
     return stage, plan, model, ldi, flow, meta
@@ -660,7 +680,9 @@ def _read_flow_model(path, plan, model, meta, hw) -> tuple[FlowModel, list, dict
     by_name = dict(parts)
     f_count = len(sources)
     root = np.empty((f_count, *hw, 3), np.float32)
-    weights = np.empty((f_count, *hw, k, 3), np.float32)
+    pilot_type = PRECISIONS.get(meta["precision"])
+    # the offsets stay in the side-car's precision: half holds them exactly, in half the bytes
+    weights = np.empty((f_count, *hw, k, 3), np.float16 if pilot_type == np.float16 else np.float32)
     valid = np.empty((f_count, *hw), bool)
     for layer in range(f_count):
         name = flow_part_name(layer)
@@ -672,7 +694,6 @@ def _read_flow_model(path, plan, model, meta, hw) -> tuple[FlowModel, list, dict
             raise MinwarpError(f"{resolved}: flow side-car part {name} lacks channel {missing[0]!r}")
         if ch["valid"].shape != tuple(hw):
             raise MinwarpError(f"{resolved}: flow side-car part {name} is {ch['valid'].shape}, the LDI is {tuple(hw)}")
-        pilot_type = PRECISIONS.get(meta["precision"])
         for cname, values in ch.items():
             want = np.uint32 if cname == "valid" else np.float32 if cname.startswith("root.") else pilot_type
             if values.dtype != want:
@@ -681,7 +702,7 @@ def _read_flow_model(path, plan, model, meta, hw) -> tuple[FlowModel, list, dict
         for i, c in enumerate("XYZ"):
             root[layer, ..., i] = ch[f"root.{c}"]
             for t in range(k):
-                weights[layer, ..., t, i] = ch[f"pilot{t}.{c}"]  # half -> float32 is exact
+                weights[layer, ..., t, i] = ch[f"pilot{t}.{c}"]
         valid[layer] = ch["valid"] != 0
     finite_or_error(root[valid], resolved, "flow root (root.X/Y/Z) of valid pixels")
     finite_or_error(weights[valid], resolved, "pilot offsets (pilot<i>.X/Y/Z) of valid pixels")

@@ -68,7 +68,8 @@ from typing import Callable
 
 import numba
 import numpy as np
-from numba import prange
+from numba import prange, types
+from numba.extending import overload
 
 from flowschema.flow import FlowModel
 from flowschema.ldi import Ldi
@@ -88,6 +89,37 @@ _KAPPA = ex.DISTANCE_WEIGHT
 _INF = np.inf
 
 
+# --- pilot offsets: float32 or half ----------------------------------------------------------------
+
+#: (65536,) float32 value of every float16 bit pattern (exact: float16 -> float32 loses nothing)
+HALF_TO_FLOAT32 = np.arange(1 << 16, dtype=np.uint32).astype(np.uint16).view(np.float16).astype(np.float32)
+
+
+def offsets_for_kernels(weights: np.ndarray) -> np.ndarray:
+    """The pilot offsets ``(..., K, 3)`` (FlowModel.weights: float16 or float32) as the kernels
+    read them: float32 as they are, float16 as their uint16 bit patterns (numba has no float16
+    on the CPU), decoded exactly by :func:`_offset`. A view, no copy."""
+    if weights.dtype == np.float16:
+        return weights.view(np.uint16)
+    if weights.dtype != np.float32:
+        raise TypeError(f"pilot offsets are {weights.dtype}, expected float16 or float32")
+    return weights
+
+
+def _offset(x):
+    """One pilot offset as float32: a float32 as it is, a float16 bit pattern (uint16) through
+    :data:`HALF_TO_FLOAT32` (the same value NumPy's float16 -> float32 gives, so a half model
+    requests the same flow as its float32 copy: the GL runtime uploads that copy)."""
+
+
+@overload(_offset, inline="always")
+def _offset_impl(x):
+    if isinstance(x, types.Integer):
+        lut = HALF_TO_FLOAT32
+        return lambda x: lut[x]
+    return lambda x: x
+
+
 # --- kernels -------------------------------------------------------------------------------------
 
 
@@ -98,7 +130,8 @@ _INF = np.inf
 @njit(parallel=True)
 def _request_flow(root, weights, coeff, valid, out):
     """out (F, N, 3) float32 = root + sum_k coeff[k] * weights[..., k, :] (float32, k in order);
-    the root where the pixel is not valid (sparse back layers cost little)."""
+    the root where the pixel is not valid (sparse back layers cost little). ``weights`` (F, N,
+    3 K): :func:`offsets_for_kernels` of the model's offsets (float32, or half bits)."""
     n_f, n, n_k3 = weights.shape
     n_k = n_k3 // 3
     rows = 64
@@ -116,7 +149,7 @@ def _request_flow(root, weights, coeff, valid, out):
             for j in range(3):
                 a = root[f, i, j]
                 for k in range(n_k):
-                    a += coeff[k] * weights[f, i, 3 * k + j]
+                    a += coeff[k] * _offset(weights[f, i, 3 * k + j])
                 out[f, i, j] = a
 
 
@@ -610,7 +643,8 @@ class CpuExecutor:
         full_request = self.on_sample is not None or self.search == "splat"  # states show the whole flow
 
         flat = lambda a: a.reshape((a.shape[0], n_px) + a.shape[3:])  # noqa: E731  (views)
-        root_f, weights_f, valid_f = flat(scene.root), scene.weights.reshape(n_f, n_px, -1), flat(scene.valid)
+        root_f, valid_f = flat(scene.root), flat(scene.valid)
+        weights_f = offsets_for_kernels(scene.weights).reshape(n_f, n_px, -1)
         cand = np.zeros((n_f, n_px, 4), np.float32)  # (q, m): the root flow, m = 0 where invalid
         cand[..., :3] = root_f
         jac = np.zeros((n_f, n_px, 4), np.float32)

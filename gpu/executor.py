@@ -154,7 +154,7 @@ class Prepared:
     coverage: np.ndarray  # (L, H, W) bool
     layer_of: np.ndarray  # (L, H, W) int: the LDI's layer at each sorted layer, -1 empty
     root: np.ndarray  # (F, H, W, 3) float32
-    weights: np.ndarray  # (F, H, W, K, 3) float32
+    weights: np.ndarray  # (F, H, W, K, 3) float32 or float16 (the flow model's, kept)
     valid: np.ndarray  # (F, H, W) bool: flow and (for surfaces) coverage
     flow_kind: np.ndarray  # (F,) int8: 0 surface, 1 shadow
     flow_layer: np.ndarray  # (F,) int32: sorted LDI layer whose pixels the flow layer moves
@@ -250,11 +250,16 @@ def prepare(ldi: Ldi, flow: FlowModel, sort: bool = True) -> Prepared:
         lit=(ldi.shading != "albedo" and n_lights > 0),
         color=f32(color), albedo=f32(albedo), irradiance=f32(irr), visibility=f32(vis),
         depth=f32(depth), coverage=np.ascontiguousarray(coverage), layer_of=src,
-        root=f32(root), weights=f32(weights), valid=np.ascontiguousarray(valid),
+        root=f32(root), weights=_offsets(weights), valid=np.ascontiguousarray(valid),
         flow_kind=np.asarray(kinds, np.int8), flow_layer=np.asarray(layers, np.int32),
         flow_light=np.asarray(lights, np.int32), shadow_index=shadow_index,
         escapes=np.ascontiguousarray(cov.sum(axis=0) < ldi.max_layers), sorted=not identity,
     )
+
+
+def _offsets(weights: np.ndarray) -> np.ndarray:
+    """Pilot offsets kept in the model's precision (float16 or float32; another dtype to float32)."""
+    return np.ascontiguousarray(weights, weights.dtype if weights.dtype in (np.float16, np.float32) else np.float32)
 
 
 # --- per-sample inputs ---------------------------------------------------------------------------

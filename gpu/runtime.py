@@ -226,7 +226,7 @@ class _Replay:
         for f in range(n_f):
             wf = sc.weights[f].reshape(n, n_k, 3).transpose(1, 2, 0)  # (K, 3, N): pilot-major
             self.w_chunks.append([(k0, min(chunk, n_k - k0),
-                                   mk(np.ascontiguousarray(wf[k0:k0 + chunk]), what="pilot offsets"))
+                                   mk(np.ascontiguousarray(wf[k0:k0 + chunk], np.float32), what="pilot offsets"))
                                   for k0 in range(0, n_k, chunk)])
         self.n_chunks = max((len(c) for c in self.w_chunks), default=0)
         self.b_coeff = mk(reserve=4 * max(n_k, 1), what="coefficients")

@@ -44,7 +44,7 @@ import math
 import numpy as np
 from numba import prange
 
-from gpu.cpu import _INF, _difference, _evaluate, _fetch3, _fetch_light, _fetch_vis, _subpixel
+from gpu.cpu import _INF, _difference, _evaluate, _fetch3, _fetch_light, _fetch_vis, _offset, _subpixel
 from gpu.jit import njit
 
 #: slot flag bits
@@ -99,7 +99,8 @@ def mark_requests(active_list, slots, pool_bbox, n_ty, n_tx, tile, h, w, radius,
 @njit(parallel=True)
 def request_tiles(pairs, root, weights, coeff, valid, cand, n_tx, tile, h, w):
     """cand[f, i, :3] = root + sum_k coeff[k] * weights[..., k, :] (float32, k in order: the
-    sum of :func:`gpu.cpu._request_flow`) at the valid pixels of the (f, t) ``pairs (P, 2)``."""
+    sum of :func:`gpu.cpu._request_flow`) at the valid pixels of the (f, t) ``pairs (P, 2)``.
+    ``weights (F, N, 3 K)``: float32, or float16 bit patterns (:func:`gpu.cpu.offsets_for_kernels`)."""
     n_k = weights.shape[2] // 3
     for job in prange(pairs.shape[0]):
         f = pairs[job, 0]
@@ -122,12 +123,12 @@ def request_tiles(pairs, root, weights, coeff, valid, cand, n_tx, tile, h, w):
                     b2 = root[f, i + 1, 2]
                     for k in range(n_k):  # each sum in pilot order, as _request_flow
                         c = coeff[k]
-                        a0 += c * weights[f, i, 3 * k]
-                        a1 += c * weights[f, i, 3 * k + 1]
-                        a2 += c * weights[f, i, 3 * k + 2]
-                        b0 += c * weights[f, i + 1, 3 * k]
-                        b1 += c * weights[f, i + 1, 3 * k + 1]
-                        b2 += c * weights[f, i + 1, 3 * k + 2]
+                        a0 += c * _offset(weights[f, i, 3 * k])
+                        a1 += c * _offset(weights[f, i, 3 * k + 1])
+                        a2 += c * _offset(weights[f, i, 3 * k + 2])
+                        b0 += c * _offset(weights[f, i + 1, 3 * k])
+                        b1 += c * _offset(weights[f, i + 1, 3 * k + 1])
+                        b2 += c * _offset(weights[f, i + 1, 3 * k + 2])
                     cand[f, i, 0] = a0
                     cand[f, i, 1] = a1
                     cand[f, i, 2] = a2
@@ -141,9 +142,9 @@ def request_tiles(pairs, root, weights, coeff, valid, cand, n_tx, tile, h, w):
                 a2 = root[f, i, 2]
                 for k in range(n_k):
                     c = coeff[k]
-                    a0 += c * weights[f, i, 3 * k]
-                    a1 += c * weights[f, i, 3 * k + 1]
-                    a2 += c * weights[f, i, 3 * k + 2]
+                    a0 += c * _offset(weights[f, i, 3 * k])
+                    a1 += c * _offset(weights[f, i, 3 * k + 1])
+                    a2 += c * _offset(weights[f, i, 3 * k + 2])
                 cand[f, i, 0] = a0
                 cand[f, i, 1] = a1
                 cand[f, i, 2] = a2

@@ -19,7 +19,7 @@ from flowschema.ldi import Ldi
 from planner.flow.compose import FlowContext, exact_flow
 from planner.pilots import pilot_samples
 from planner.progress import EVERY_SECONDS, QUIET_SECONDS, Progress
-from planner.rbf import factor_pilots, pilot_offsets, time_kinks
+from planner.rbf import factor_pilots, time_kinks
 from usd_plugin.errors import MinwarpError
 
 DEFAULT_PILOTS = 12
@@ -48,17 +48,21 @@ def flow_layer_sources(ldi: Ldi, shadow_layers: list[tuple[int, int]]) -> tuple[
     )
 
 
-def exact_layer_flow(ldi: Ldi, domain: SampleDomain, samples: np.ndarray, ctx: FlowContext, sources) -> np.ndarray:
-    """(n_s, F, H, W, 3) float64 exact flow of every flow layer (``sources``) at samples (n_s, n_d)."""
+def exact_layer_flow(ldi: Ldi, domain: SampleDomain, samples: np.ndarray, ctx: FlowContext, sources,
+                     cache: dict | None = None) -> np.ndarray:
+    """(n_s, F, H, W, 3) float64 exact flow of every flow layer (``sources``) at samples (n_s, n_d).
+    ``cache``: :func:`planner.flow.compose.exact_flow`'s, kept across batches of one build."""
     from planner.flow.shadow import shadow_flow
 
     surface = None
     layers = []
+    if tuple(sources) == tuple(f"surface:{k}" for k in range(ldi.layer_count)):
+        return exact_flow(ldi, domain, samples, ctx, cache)  # the surfaces in order: no copy
     for src in sources:
         kind, *idx = src.split(":")
         if kind == "surface":
             if surface is None:
-                surface = exact_flow(ldi, domain, samples, ctx)
+                surface = exact_flow(ldi, domain, samples, ctx, cache)
             layers.append(surface[:, int(idx[0])])
         else:
             layers.append(shadow_flow(ldi, int(idx[0]), int(idx[1]), domain, samples, ctx)[0])
@@ -77,32 +81,45 @@ def check_pilots(k) -> int:
     return int(k)
 
 
-def pilot_flows(ldi: Ldi, domain: SampleDomain, pilots: np.ndarray, ctx: FlowContext, sources, log=None) -> np.ndarray:
-    """:func:`exact_layer_flow` at ``pilots`` (K, n_d): (K, F, H, W, 3) float64.
+def pilot_flow_batches(ldi: Ldi, domain: SampleDomain, pilots: np.ndarray, ctx: FlowContext, sources, log=None,
+                       max_batch_bytes: int | None = None):
+    """:func:`exact_layer_flow` at ``pilots`` (K, n_d) in consecutive batches: yields
+    ``(first pilot index, (b, F, H, W, 3) float64)``.
 
     The first :data:`FIRST_PILOT_BATCH` pilots go first; when they predict the rest to take
     longer than :data:`planner.progress.QUIET_SECONDS`, the rest follow in batches of about
-    :data:`planner.progress.EVERY_SECONDS` / 2 each with progress lines to ``log``. Every
-    pilot's flow is computed on its own, so the batches give the same values as one call."""
+    :data:`planner.progress.EVERY_SECONDS` / 2 each with progress lines to ``log``. No batch
+    holds more than ``max_batch_bytes`` (default :data:`MAX_BATCH_BYTES`) of flow, at least one
+    pilot. Every pilot's flow is computed on its own, so any batching gives the same values."""
     n = pilots.shape[0]
-    first = min(n, FIRST_PILOT_BATCH)
+    per_pilot_bytes = 24 * len(sources) * ldi.depth[0].size
+    cap = max(1, int((MAX_BATCH_BYTES if max_batch_bytes is None else max_batch_bytes) // max(per_pilot_bytes, 1)))
+    first = min(n, FIRST_PILOT_BATCH, cap)
+    cache: dict = {}  # snapshots and world positions per time code, shared by the batches
     t0 = time.perf_counter()
-    parts = [exact_layer_flow(ldi, domain, pilots[:first], ctx, sources)]
+    yield 0, exact_layer_flow(ldi, domain, pilots[:first], ctx, sources, cache)
     if first == n:
-        return parts[0]
+        return
     per_pilot = (time.perf_counter() - t0) / first
-    if per_pilot * (n - first) <= QUIET_SECONDS:
-        parts.append(exact_layer_flow(ldi, domain, pilots[first:], ctx, sources))
-        return np.concatenate(parts, axis=0)
-    progress = Progress("flow", n, log, unit="pilots")
-    progress.start = t0
-    progress.update(first)
-    batch = max(1, int(0.5 * EVERY_SECONDS / max(per_pilot, 1e-9)))
+    progress = None
+    batch = cap
+    if per_pilot * (n - first) > QUIET_SECONDS:
+        progress = Progress("flow", n, log, unit="pilots")
+        progress.start = t0
+        progress.update(first)
+        batch = min(cap, max(1, int(0.5 * EVERY_SECONDS / max(per_pilot, 1e-9))))
     for a in range(first, n, batch):
-        parts.append(exact_layer_flow(ldi, domain, pilots[a : a + batch], ctx, sources))
-        progress.update(min(n, a + batch))
-    progress.close()
-    return np.concatenate(parts, axis=0)
+        yield a, exact_layer_flow(ldi, domain, pilots[a : a + batch], ctx, sources, cache)
+        if progress is not None:
+            progress.update(min(n, a + batch))
+    if progress is not None:
+        progress.close()
+
+
+def pilot_flows(ldi: Ldi, domain: SampleDomain, pilots: np.ndarray, ctx: FlowContext, sources, log=None) -> np.ndarray:
+    """All of :func:`pilot_flow_batches` at once: (K, F, H, W, 3) float64 (tests and tools; the
+    model build streams the batches instead)."""
+    return np.concatenate([b for _, b in pilot_flow_batches(ldi, domain, pilots, ctx, sources, log)], axis=0)
 
 
 def build_flow_model(
@@ -114,30 +131,40 @@ def build_flow_model(
     shadow_layers: list[tuple[int, int]] | None = None,
     kinks: bool = True,
     log=None,
+    precision: str = "half",
 ) -> FlowBuild:
     """Fit the model of ``ldi``'s flow over ``domain`` from ``k`` pilots plus s = 0.
 
     ``kinks``: add hinge terms at the authored time samples inside the shutter (:func:`time_kinks`).
     ``k`` is at most :data:`MAX_PILOTS`. ``log``: where progress lines of a long stage go.
+    ``precision``: of the pilot offsets in memory, ``"half"`` (float16, what the plan's side-car
+    stores by default; float32 when an offset exceeds the half range) or ``"float"`` (float32).
+
+    Memory: the exact flow is streamed pilot batch by pilot batch (at most
+    :data:`MAX_BATCH_BYTES` of float64) into the offsets, whose float64 differences are taken
+    :data:`FIT_CHUNK` pixels at a time; the values are those of the whole-array fit.
     """
     k = check_pilots(k)
+    if precision not in WEIGHT_DTYPES:
+        raise MinwarpError(f"--precision {precision!r}: expected one of {', '.join(WEIGHT_DTYPES)}")
     t0 = time.perf_counter()
     pilots = pilot_samples(domain.n_d, k if domain.n_d else 0)
     kink_values = time_kinks(ctx.shot, ctx.shutter) if (kinks and "time" in domain.names and poly_degree) else ()
     hinges = tuple((domain.index("time"), v) for v in kink_values)
     basis = factor_pilots(pilots, poly_degree, hinges=hinges)
     sources = flow_layer_sources(ldi, shadow_layers or [])
-    flows = pilot_flows(ldi, domain, pilots, ctx, sources, log)  # (K, F, H, W, 3)
-    t1 = time.perf_counter()
-    root = flows[0]
-    valid = np.all(np.isfinite(flows), axis=(0, -1))  # surfaces that vanish at a pilot drop out
-    offsets = np.zeros(root.shape[:3] + (pilots.shape[0], 3))
-    offsets[valid] = pilot_offsets(flows[:, valid], root[valid])
+    batches = pilot_flow_batches(ldi, domain, pilots, ctx, sources, log)
+    fit_s = 0.0
+    try:
+        root, weights, valid, fit_s = _fit_offsets(batches, pilots.shape[0], WEIGHT_DTYPES[precision])
+    except _HalfOverflow:  # an offset beyond the half range: the float32 model (the write then asks for float)
+        batches = pilot_flow_batches(ldi, domain, pilots, ctx, sources, log)
+        root, weights, valid, fit_s = _fit_offsets(batches, pilots.shape[0], np.float32)
     model = FlowModel(
         domain=domain,
         pilots=pilots,
-        root=np.where(valid[..., None], root, 0.0).astype(np.float32),
-        weights=offsets.astype(np.float32),
+        root=root,
+        weights=weights,
         valid=valid,
         kernel_scale=basis.kernel_scale,
         poly_degree=poly_degree,
@@ -145,7 +172,61 @@ def build_flow_model(
         layer_sources=sources,
         time_kinks=kink_values,
     )
-    return FlowBuild(model, {"flow_pilots": t1 - t0, "flow_fit": time.perf_counter() - t1})
+    total = time.perf_counter() - t0
+    return FlowBuild(model, {"flow_pilots": total - fit_s, "flow_fit": fit_s})
+
+
+#: in-memory dtype of the pilot offsets per ``--precision`` (:func:`build_flow_model`)
+WEIGHT_DTYPES = {"half": np.float16, "float": np.float32}
+#: largest finite float16
+HALF_MAX = 65504.0
+#: most bytes of float64 exact flow computed in one pilot batch
+MAX_BATCH_BYTES = 256 * 2**20
+#: pixel-layers per float64 difference chunk of the fit
+FIT_CHUNK = 1 << 16
+
+
+class _HalfOverflow(Exception):
+    pass
+
+
+def _fit_offsets(batches, n_pilots: int, dtype) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """The model's per-pixel data from the pilot batches (pilot 0 first, the root ``s = 0``):
+    ``(root (F, H, W, 3) float32, offsets (F, H, W, K, 3) dtype, valid (F, H, W) bool, seconds)``.
+
+    ``valid``: finite at every pilot (a surface that vanishes at a pilot drops out); root and
+    offsets are 0 elsewhere. Offsets are ``f(0, s_i) - root`` in float64 (:func:`planner.rbf.pilot_offsets`),
+    rounded to float32 (and from there to float16 for a half model: the values a float32 model
+    written with ``--precision half`` stores); :class:`_HalfOverflow` when one exceeds float16's range."""
+    root = weights = valid = None
+    seconds = 0.0
+    for a, flows in batches:
+        t = time.perf_counter()
+        if root is None:
+            root64 = flows[0].reshape(-1, 3)
+            shape = flows.shape[1:4]
+            valid = np.all(np.isfinite(root64), axis=1)
+            root = np.where(valid[:, None], root64, 0.0)  # float64, flat
+            weights = np.zeros((root.shape[0], n_pilots, 3), dtype)
+        for j in range(flows.shape[0]):
+            f = flows[j].reshape(-1, 3)
+            for c0 in range(0, f.shape[0], FIT_CHUNK):
+                c1 = min(f.shape[0], c0 + FIT_CHUNK)
+                d = f[c0:c1] - root[c0:c1]  # float64
+                ok = np.all(np.isfinite(d), axis=1)
+                valid[c0:c1] &= ok
+                d[~ok] = 0.0
+                if dtype is np.float16:  # through float32, as a float model written at half precision
+                    d = d.astype(np.float32)
+                    if np.abs(d).max(initial=0.0) > HALF_MAX:
+                        raise _HalfOverflow
+                weights[c0:c1, a + j] = d
+        seconds += time.perf_counter() - t
+    t = time.perf_counter()
+    weights[~valid] = 0
+    root_f = np.where(valid[:, None], root, 0.0).astype(np.float32)
+    out = (root_f.reshape(shape + (3,)), weights.reshape(shape + (n_pilots, 3)), valid.reshape(shape))
+    return (*out, seconds + time.perf_counter() - t)
 
 
 @dataclass

@@ -103,7 +103,7 @@ def build_flow(scene_path, settings: BakeSettings, views: str = "none", log=prin
     ldi.extra["guard_band"] = guard.pixels
     seconds["shading"], t = time.perf_counter() - t, time.perf_counter()
     shadows = shadow_layers_needed(ldi, domain) if effects.shadows else []
-    model = build_flow_model(ldi, domain, ctx, s.pilots, shadow_layers=shadows, log=log).model
+    model = build_flow_model(ldi, domain, ctx, s.pilots, shadow_layers=shadows, log=log, precision=s.precision).model
     seconds["flow"] = time.perf_counter() - t
     return shot, effects, domain, ldi, model, seconds
 
@@ -204,7 +204,7 @@ def replay(plan_path, out_path, backend: str = "auto", progressive: float = 1.0,
         raise MinwarpError(f"--progressive {progressive}: must be in (0, 1]")
     seconds: dict[str, float] = {}
     t = time.perf_counter()
-    ldi, flow, plan, meta = usd_io.read_plan(plan_path)
+    ldi, flow, plan, meta = usd_io.read_plan(plan_path, ldi_fields="replay")  # no channel the executors never read
     seconds["read"], t = time.perf_counter() - t, time.perf_counter()
     steps = n_progressive_steps(plan.n_samples, progressive)
     progress = Progress("replay", steps, log, unit="samples")

@@ -25,7 +25,7 @@ from flowschema.flow import FlowModel
 from flowschema.ldi import Ldi
 from flowschema.plan import Plan
 from gpu import executor as ex
-from gpu.cpu import _accumulate, _request_flow, _shade
+from gpu.cpu import _accumulate, _request_flow, _shade, offsets_for_kernels
 from gpu.jit import njit
 
 
@@ -65,7 +65,8 @@ class OptimumPass:
         h, w, n_f, n_px = scene.height, scene.width, scene.n_flow_layers, scene.height * scene.width
         coeffs = flow.basis().coefficients(plan.samples[:n_steps]) if flow.n_pilots else np.zeros((n_steps, 0))
         flat = lambda a: np.ascontiguousarray(a).reshape((a.shape[0], n_px) + a.shape[3:])  # noqa: E731
-        root_f, weights_f, valid_f = flat(scene.root), scene.weights.reshape(n_f, n_px, -1), flat(scene.valid)
+        root_f, valid_f = flat(scene.root), flat(scene.valid)
+        weights_f = offsets_for_kernels(scene.weights).reshape(n_f, n_px, -1)
         ldi_f = [flat(a) for a in (scene.color, scene.albedo, scene.irradiance, scene.visibility,
                                    scene.depth, scene.coverage)]
         flow_f = np.empty((n_f, n_px, 3), np.float32)

@@ -45,22 +45,27 @@ def sample_values(domain: SampleDomain, s: np.ndarray) -> dict[str, float]:
     return values
 
 
-def exact_flow(ldi: Ldi, domain: SampleDomain, samples: np.ndarray, ctx: FlowContext) -> np.ndarray:
-    """(n_s, L, H, W, 3) float64 flow of every LDI pixel at each sample (n_s, n_d)."""
+def exact_flow(ldi: Ldi, domain: SampleDomain, samples: np.ndarray, ctx: FlowContext,
+               cache: dict | None = None) -> np.ndarray:
+    """(n_s, L, H, W, 3) float64 flow of every LDI pixel at each sample (n_s, n_d).
+
+    ``cache``: a dict kept across calls on the same LDI and context (pilot batches): the scene
+    snapshot and the covered texels' world positions of the last time code (a static shot, or
+    a lens-only domain, computes them once for all its samples)."""
     samples = np.atleast_2d(np.asarray(samples, np.float64))
     valid = ldi.coverage.reshape(-1)
-    oid = ldi.object_id.reshape(-1)[valid]
-    pid = ldi.prim_id.reshape(-1)[valid]
-    bary = ldi.bary.reshape(-1, 2)[valid]
     out = np.full((samples.shape[0], valid.size, 3), np.nan)
-    cache: dict[float, object] = {}
+    cache = {} if cache is None else cache
     for i, s in enumerate(samples):
         v = sample_values(domain, s)
         t = ctx.time_of(v["time"])
-        snap = cache.get(t)
-        if snap is None:
-            snap = cache[t] = ctx.shot.snapshot(t, None, base_time=ldi.frame)
-        world = surface_points(snap, oid, pid, bary)
+        if t not in cache:
+            snap = ctx.shot.snapshot(t, None, base_time=ldi.frame)
+            oid = ldi.object_id.reshape(-1)[valid]
+            world = surface_points(snap, oid, ldi.prim_id.reshape(-1)[valid], ldi.bary.reshape(-1, 2)[valid])
+            cache.clear()  # one time code at a time: the world positions are 24 B per covered texel
+            cache[t] = (snap, world)
+        snap, world = cache[t]
         cam = ThinLensCamera(snap.camera, ldi.width, ldi.height)
         view = (0.5 * v["view_u"] * ctx.baseline[0], 0.5 * v["view_v"] * ctx.baseline[1])
         screen = project(cam, world, v["lens_u"], v["lens_v"], view)

@@ -150,7 +150,8 @@ def test_surface_and_shadow_flow_layers_round_trip(tmp_path, precision):
         np.testing.assert_array_equal(flow.evaluate(s), flow2.evaluate(s))
     else:
         np.testing.assert_allclose(flow2.weights, flow.weights, rtol=HALF_RTOL, atol=HALF_ATOL)
-    assert flow2.weights.dtype == np.float32
+    # the offsets stay in the side-car's precision in memory (half: exactly what the file holds)
+    assert flow2.weights.dtype == (np.float32 if precision == "float" else np.float16)
     parts, side_meta = exr_io.read_parts(path.parent / "flow.flow.exr")
     assert [n for n, _ in parts] == ["flow0", "flow1", "flow2"] and side_meta["layer_sources"] == list(MIXED)
 

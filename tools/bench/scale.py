@@ -15,7 +15,14 @@ is its own): build the root LDI, flow model and plan (:func:`tools.bake.build_fl
 - ``optimum_ms_per_mp_sample`` and ``warp_over_optimum``: the theoretical-optimum pass
   (:mod:`gpu.competitors.optimum`) on the same prefix;
 - ``peak_rss_mib`` after the build and after the replays (``resource.getrusage``: the child's
-  peak), ``peak_mib_per_mp`` and the executor's own state (``state_mib``).
+  peak), ``peak_mib_per_mp`` and the executor's own state (``state_mib``);
+- ``stage_peak_mib``: the peak RSS inside each stage (load, LDI render, flow fit, plan, replay,
+  optimum) from :class:`RssSampler`, and the bytes the flow model (``flow_model_mib``: half
+  offsets by default) and the LDI (``ldi_mib``) hold.
+
+``python -m tools.bench.scale --render SHOT WxH P`` runs one user's ``minwarp render`` (bake,
+then replay of the plan file, albedo, CPU executor, the default sample budget) with seconds
+and peak RSS per stage: the 4096 x 2160 garden figure of the notes.
 
 Compile time: a child imports the kernels and replays the warm-up case with a fresh
 ``NUMBA_CACHE_DIR`` (cold: numba compiles and writes the cache), then a second child with the
@@ -101,6 +108,60 @@ def _peak_rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
 
 
+class RssSampler:
+    """Resident set size of this process over time: a daemon thread reads ``/proc/self/statm``
+    every ``interval`` seconds (and :meth:`sample` reads it at once). :meth:`peaks` gives the
+    largest RSS (MiB) inside consecutive stage windows given by their durations (the ``seconds``
+    dicts of :func:`tools.bake.bake` / :func:`tools.bake.replay`); a stage shorter than the
+    interval gets the samples around it. Linux only (``statm`` field 2, pages)."""
+
+    def __init__(self, interval: float = 0.005):
+        import threading
+
+        self.interval = interval
+        self.page = os.sysconf("SC_PAGE_SIZE")
+        self.times: list[float] = []
+        self.rss: list[float] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def sample(self) -> None:
+        with open("/proc/self/statm") as f:
+            pages = int(f.read().split()[1])
+        self.times.append(time.perf_counter())
+        self.rss.append(pages * self.page / 2**20)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.sample()
+            self._stop.wait(self.interval)
+
+    def __enter__(self) -> "RssSampler":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.sample()
+
+    def peak(self, t0: float, t1: float) -> float:
+        """Largest RSS (MiB) sampled in [t0, t1], widened to the nearest sample on each side."""
+        import bisect
+
+        i = max(0, bisect.bisect_left(self.times, t0) - 1)
+        j = min(len(self.times), bisect.bisect_right(self.times, t1) + 1)
+        return max(self.rss[i:j], default=float("nan"))
+
+    def peaks(self, start: float, seconds: dict[str, float]) -> dict[str, float]:
+        """{stage: peak MiB} for stages run back to back from ``start`` for ``seconds[stage]`` each."""
+        out, t = {}, start
+        for name, dt in seconds.items():
+            out[name] = self.peak(t, t + dt)
+            t += dt
+        return out
+
+
 def run_case(case: ScaleCase, out: Path) -> dict:
     """One case in this process (the child's side; see the module docstring)."""
     import usd_plugin  # noqa: F401  (registers the schema before the shot is authored)
@@ -119,18 +180,26 @@ def run_case(case: ScaleCase, out: Path) -> dict:
     warm_s = time.perf_counter() - t0
     path = examples.SHOTS[case.shot].author(out / "scenes" / f"{case.shot}.usda")
     settings = BakeSettings(res=(case.width, case.height), p=case.p, shading="albedo")
-    t = time.perf_counter()
-    _, effects, _, ldi, model, _ = build_flow(path, settings, log=lambda m: None)
-    plan = make_plan(model, p=case.p, tile=settings.tile, seed=0, raise_p=True, warn=lambda m: None)
-    build_s = time.perf_counter() - t
-    rss_build = _peak_rss_mib()
-    n_px = case.width * case.height
-    mp = n_px / 1e6
-    floor = floor_ms_per_mp(n_px)
-    frac = min(1.0, case.steps / plan.n_samples)
-    stats: dict = {}
-    fixed_ms, warp_ms = _per_sample_ms(CpuExecutor(premultiplied=True), ldi, model, plan, frac, stats)
-    _, opt_ms = _per_sample_ms(OptimumPass(premultiplied=True), ldi, model, plan, frac, {})
+    with RssSampler() as rss:
+        t = time.perf_counter()
+        _, effects, _, ldi, model, build_seconds = build_flow(path, settings, log=lambda m: None)
+        t_plan = time.perf_counter()
+        plan = make_plan(model, p=case.p, tile=settings.tile, seed=0, raise_p=True, warn=lambda m: None)
+        t_replay = time.perf_counter()
+        build_s = t_replay - t
+        rss_build = _peak_rss_mib()
+        n_px = case.width * case.height
+        mp = n_px / 1e6
+        floor = floor_ms_per_mp(n_px)
+        frac = min(1.0, case.steps / plan.n_samples)
+        stats: dict = {}
+        t_warp = time.perf_counter()
+        fixed_ms, warp_ms = _per_sample_ms(CpuExecutor(premultiplied=True), ldi, model, plan, frac, stats)
+        t_opt = time.perf_counter()
+        _, opt_ms = _per_sample_ms(OptimumPass(premultiplied=True), ldi, model, plan, frac, {})
+        t_end = time.perf_counter()
+    stages = rss.peaks(t, _stage_seconds(build_seconds))
+    stages.update(plan=rss.peak(t_plan, t_replay), replay=rss.peak(t_warp, t_opt), optimum=rss.peak(t_opt, t_end))
     row = {**asdict(case), "effects": ",".join(effects.names), "n_samples": plan.n_samples, "plan_p": float(plan.p),
            "steps_replayed": stats["steps"], "threads": numba.get_num_threads(), "build_s": build_s,
            "kernel_load_s": warm_s, "floor_ms_per_mp": floor, "replay_fixed_ms": fixed_ms, "ms_per_sample": warp_ms,
@@ -139,9 +208,59 @@ def run_case(case: ScaleCase, out: Path) -> dict:
            "requested": stats["requested_fraction"],
            "passes_ms": {k: stats[f"{k}_ms_per_sample"] for k in ("request", "search", "shade", "aggregate")},
            "state_mib": stats["state_bytes"] / 2**20, "peak_rss_build_mib": rss_build,
-           "peak_rss_mib": _peak_rss_mib()}
+           "peak_rss_mib": _peak_rss_mib(), "stage_peak_mib": stages,
+           "flow_model_mib": model_bytes(model) / 2**20, "ldi_mib": ldi_bytes(ldi) / 2**20}
     row["peak_mib_per_mp"] = row["peak_rss_mib"] / mp
     return row
+
+
+def _stage_seconds(build_seconds: dict[str, float]) -> dict[str, float]:
+    """:func:`tools.bake.build_flow`'s stages as the section names them: load (with the guard-band
+    probe), ldi (render and shading), flow (pilots and fit)."""
+    b = build_seconds
+    return {"load": b.get("load", 0.0) + b.get("guard", 0.0), "ldi": b.get("shading", 0.0), "flow": b.get("flow", 0.0)}
+
+
+def model_bytes(model) -> int:
+    """Bytes of a flow model's per-pixel arrays in memory (root, pilot offsets, valid flags)."""
+    return int(model.root.nbytes + model.weights.nbytes + model.valid.nbytes)
+
+
+def ldi_bytes(ldi) -> int:
+    """Bytes an LDI's per-pixel arrays hold in memory (a channel not loaded holds none)."""
+    names = ("color", "depth", "position", "normal", "albedo", "object_id", "prim_id", "bary", "irradiance",
+             "visibility")
+    return int(sum(getattr(ldi, k).nbytes for k in names if getattr(ldi, k).strides.count(0) == 0))
+
+
+def render_case(shot: str, width: int, height: int, p: float, out: Path) -> dict:
+    """A user's ``minwarp render`` of ``shot`` (albedo, CPU executor, default sample budget) in
+    this process: :func:`tools.bake.bake` then :func:`tools.bake.replay` of the plan file, with
+    seconds and peak RSS (MiB, :class:`RssSampler`) per stage, the sample count and the image's
+    SSIM / PSNR against nothing (a 4K reference does not fit this machine's time)."""
+    import usd_plugin  # noqa: F401
+    import examples
+
+    from gpu.cpu import warmup
+    from tools.bake import BakeSettings, bake, replay
+
+    warmup()
+    path = examples.SHOTS[shot].author(out / "scenes" / f"{shot}.usda")
+    plan_path = out / f"{shot}-{width}x{height}.plan.usdc"
+    settings = BakeSettings(res=(width, height), p=p, shading="albedo")
+    with RssSampler() as rss:
+        t = time.perf_counter()
+        bake_seconds = bake(path, plan_path, settings, log=lambda m: print(m, file=sys.stderr, flush=True))
+        t_replay = time.perf_counter()
+        replay_seconds, stats, files = replay(plan_path, out / f"{shot}-{width}x{height}.exr", "cpu",
+                                              log=lambda m: print(m, file=sys.stderr, flush=True))
+    bake_stages = {"load": bake_seconds["load"] + bake_seconds["guard"], "ldi": bake_seconds["shading"],
+                   "flow": bake_seconds["flow"], "plan": bake_seconds["planning"], "plan_write": bake_seconds["write"]}
+    peaks = rss.peaks(t, bake_stages)
+    peaks.update({f"replay_{k}": v for k, v in rss.peaks(t_replay, replay_seconds).items()})
+    return {"shot": shot, "width": width, "height": height, "p": p, "n_samples": stats.get("n_samples"),
+            "steps": stats.get("steps"), "seconds": {**bake_stages, **{f"replay_{k}": v for k, v in replay_seconds.items()}},
+            "stage_peak_mib": peaks, "peak_rss_mib": _peak_rss_mib(), "files": [str(f) for f in files]}
 
 
 def _per_sample_ms(executor, ldi, model, plan, frac: float, stats: dict) -> tuple[float, float]:
@@ -236,6 +355,18 @@ def markdown_lines(scale: dict) -> list[str]:
                      f"{r['warp_over_optimum']:.2f} | {r['tiles_searched']:.2f} | {r['requested']:.2f} | "
                      f"{r['peak_rss_mib']:.0f} | {r['peak_mib_per_mp']:.0f} | {r['state_mib']:.0f} | "
                      f"{r.get('replay_fixed_ms', float('nan')):.0f} |")
+    lines += ["", "Peak resident memory per stage (MiB; a thread samples /proc/self/statm every 5 ms; each stage's "
+              "peak includes what earlier stages still hold, and the process's ~0.3-0.5 GiB of libraries), and the "
+              "bytes the flow model and the LDI hold in memory:", "",
+              "| case | load | LDI render | flow fit | plan | replay | optimum | flow model MiB | LDI MiB | peak MiB/MP |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in scale["rows"]:
+        st = r.get("stage_peak_mib")
+        if not st:
+            continue
+        lines.append(f"| {r['label']} | " + " | ".join(f"{st.get(k, float('nan')):.0f}" for k in
+                                                      ("load", "ldi", "flow", "plan", "replay", "optimum"))
+                     + f" | {r['flow_model_mib']:.0f} | {r['ldi_mib']:.0f} | {r['peak_mib_per_mp']:.0f} |")
     return lines
 
 
@@ -245,9 +376,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path("out/bench"), help="folder for scenes and scale.json / scale.md")
     ap.add_argument("--case", nargs=4, metavar=("SHOT", "WxH", "P", "STEPS"), help=argparse.SUPPRESS)
     ap.add_argument("--compile", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--render", nargs=3, metavar=("SHOT", "WxH", "P"),
+                    help="one `minwarp render` (albedo, CPU) with seconds and peak RSS per stage, as JSON")
     args = ap.parse_args(argv)
     if args.compile:
         print(json.dumps(_compile_probe()))
+        return 0
+    if args.render:
+        shot, res, p = args.render
+        w, h = (int(v) for v in res.split("x"))
+        print(json.dumps(render_case(shot, w, h, float(p), args.out)))
         return 0
     if args.case:
         shot, res, p, steps = args.case
