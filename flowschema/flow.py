@@ -15,7 +15,11 @@ polynomial term (``poly_degree`` 1: 1, s_1..s_nd). It is the same interpolant as
 
 Flow layers: one per LDI layer (``surface:<k>``: geometric flow of layer k), then one per
 (layer, area light) whose visibility needs shadow flow (``shadow:<k>:<light>``, paper §4.2.2).
-Precision: ``root`` and ``weights`` are float32 (the GPU's), coefficients float64.
+Precision: ``root`` is float32 (absolute pixel positions: half would lose up to 2 px at 4K);
+``weights`` float16 by default (what the plan side-car stores with ``--precision half``: the
+offsets are bounded by the motion, so half keeps 11 bits of them, under 1/32 px for offsets
+below 64 px) or float32 (``--precision float``, or offsets beyond the half range); every
+consumer widens them to float32 exactly (the GPU's precision); coefficients float64.
 """
 
 from __future__ import annotations
@@ -40,7 +44,7 @@ class FlowModel:
     domain: SampleDomain
     pilots: np.ndarray  # (K, n_d) float64, pilots[0] == 0
     root: np.ndarray  # (F, H, W, 3) float32: flow at s = 0 (pixel centre x, y; depth)
-    weights: np.ndarray  # (F, H, W, K, 3) float32: pilot offsets f(0, s_i) - root
+    weights: np.ndarray  # (F, H, W, K, 3) float16 or float32: pilot offsets f(0, s_i) - root
     valid: np.ndarray  # (F, H, W) bool: pixels that carry flow (non-empty)
     kernel_scale: float  # a, in sample-domain units
     poly_degree: int = 1
@@ -85,7 +89,7 @@ class FlowModel:
     def evaluate(self, s: np.ndarray, dtype=np.float64, coefficients: np.ndarray | None = None) -> np.ndarray:
         """Flow at one sample s (n_d,): (F, H, W, 3) in ``dtype`` (float32 mimics the GPU)."""
         c = self.coefficients(np.asarray(s)[None, :])[0] if coefficients is None else coefficients
-        w = self.weights.astype(dtype, copy=False)
+        w = self.weights.astype(dtype, copy=False)  # float16 -> float32 / float64 is exact
         return self.root.astype(dtype) + np.einsum("fhwkc,k->fhwc", w, c.astype(dtype))
 
 

@@ -509,8 +509,9 @@ float32 colour, depth, position, normal, albedo, barycentrics, int32 ids, plus t
 
 
 def flow_bytes_per_layer_pixel(pilots: int) -> int:
-    """float32 root flow (3) and pilot offsets (3 K) plus the valid flag (flowschema.flow)."""
-    return 4 * (3 + 3 * pilots) + 1
+    """float32 root flow (3), half pilot offsets (3 (K + 1): the default precision, planner.flowmodel)
+    and the valid flag (flowschema.flow)."""
+    return 4 * 3 + 2 * 3 * (pilots + 1) + 1
 
 
 def _check_memory(res: tuple[int, int], layers: int, pilots: int | None = None) -> None:

@@ -20,7 +20,7 @@ is its own): build the root LDI, flow model and plan (:func:`tools.bake.build_fl
   optimum) from :class:`RssSampler`, and the bytes the flow model (``flow_model_mib``: half
   offsets by default) and the LDI (``ldi_mib``) hold.
 
-``python -m tools.bench.scale --render SHOT WxH P`` runs one user's ``minwarp render`` (bake,
+``python -m tools.bench.scale --render SHOT WxH P [--tile T]`` runs one user's ``minwarp render`` (bake,
 then replay of the plan file, albedo, CPU executor, the default sample budget) with seconds
 and peak RSS per stage: the 4096 x 2160 garden figure of the notes.
 
@@ -233,7 +233,7 @@ def ldi_bytes(ldi) -> int:
     return int(sum(getattr(ldi, k).nbytes for k in names if getattr(ldi, k).strides.count(0) == 0))
 
 
-def render_case(shot: str, width: int, height: int, p: float, out: Path) -> dict:
+def render_case(shot: str, width: int, height: int, p: float, out: Path, tile: int = 16) -> dict:
     """A user's ``minwarp render`` of ``shot`` (albedo, CPU executor, default sample budget) in
     this process: :func:`tools.bake.bake` then :func:`tools.bake.replay` of the plan file, with
     seconds and peak RSS (MiB, :class:`RssSampler`) per stage, the sample count and the image's
@@ -247,7 +247,7 @@ def render_case(shot: str, width: int, height: int, p: float, out: Path) -> dict
     warmup()
     path = examples.SHOTS[shot].author(out / "scenes" / f"{shot}.usda")
     plan_path = out / f"{shot}-{width}x{height}.plan.usdc"
-    settings = BakeSettings(res=(width, height), p=p, shading="albedo")
+    settings = BakeSettings(res=(width, height), p=p, shading="albedo", tile=tile)
     with RssSampler() as rss:
         t = time.perf_counter()
         bake_seconds = bake(path, plan_path, settings, log=lambda m: print(m, file=sys.stderr, flush=True))
@@ -258,7 +258,7 @@ def render_case(shot: str, width: int, height: int, p: float, out: Path) -> dict
                    "flow": bake_seconds["flow"], "plan": bake_seconds["planning"], "plan_write": bake_seconds["write"]}
     peaks = rss.peaks(t, bake_stages)
     peaks.update({f"replay_{k}": v for k, v in rss.peaks(t_replay, replay_seconds).items()})
-    return {"shot": shot, "width": width, "height": height, "p": p, "n_samples": stats.get("n_samples"),
+    return {"shot": shot, "width": width, "height": height, "p": p, "tile": tile, "n_samples": stats.get("n_samples"),
             "steps": stats.get("steps"), "seconds": {**bake_stages, **{f"replay_{k}": v for k, v in replay_seconds.items()}},
             "stage_peak_mib": peaks, "peak_rss_mib": _peak_rss_mib(), "files": [str(f) for f in files]}
 
@@ -378,6 +378,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--compile", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--render", nargs=3, metavar=("SHOT", "WxH", "P"),
                     help="one `minwarp render` (albedo, CPU) with seconds and peak RSS per stage, as JSON")
+    ap.add_argument("--tile", type=int, default=16, help="tile size of --render's plan (default 16)")
     args = ap.parse_args(argv)
     if args.compile:
         print(json.dumps(_compile_probe()))
@@ -385,7 +386,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.render:
         shot, res, p = args.render
         w, h = (int(v) for v in res.split("x"))
-        print(json.dumps(render_case(shot, w, h, float(p), args.out)))
+        print(json.dumps(render_case(shot, w, h, float(p), args.out, args.tile)))
         return 0
     if args.case:
         shot, res, p, steps = args.case
