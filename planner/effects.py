@@ -122,7 +122,7 @@ def _why_no_mb(scene, camera, shutter, cam) -> str | None:
 
 
 def _why_no_shadows(root, shading: str) -> str | None:
-    if shading != "lit":
+    if shading not in ("lit", "gi"):
         return f"--shading {shading} has no lights → no light dimensions"
     if not area_lights(root):
         return "no area light (only point, distant or dome lights) → no light dimensions"

@@ -16,6 +16,7 @@ import numpy as np
 
 from flowschema.ldi import Ldi
 from planner.camera import ThinLensCamera
+from planner.gi import GI_STREAM, GiSettings, texel_indirect
 from planner.progress import Progress
 from planner.raytrace import Hits, RayScene
 from planner.shading import albedo_at, shade, shaded_lights
@@ -37,6 +38,7 @@ def render_ldi(
     seed: int = 0,
     ray_scene: RayScene | None = None,
     log=None,
+    gi: GiSettings | None = None,
 ) -> Ldi:
     """The root LDI of ``snapshot`` at ``width x height`` with up to ``max_layers`` layers.
 
@@ -44,6 +46,8 @@ def render_ldi(
     shutter interval the root time belongs to (default: the snapshot time). ``log``: progress
     lines with an estimate while the texels are shaded, when that takes more than a few seconds
     (:class:`planner.progress.Progress`; 1024² lit with shadow rays takes ~15 s here).
+    ``shading="gi"`` adds the indirect radiance of ``gi`` (default :class:`planner.gi.GiSettings`)
+    to the colour (:mod:`planner.gi`).
     """
     if max_layers < 1:
         raise ValueError("max_layers must be >= 1")
@@ -52,7 +56,9 @@ def render_ldi(
     x, y = cam.pixel_centres()
     origins, dirs = cam.world_rays(x, y)  # pinhole: lens centre
     layers = rs.all_hits(origins, dirs, max_layers, cam.clip_distances(dirs))  # camera clippingRange
-    lights = shaded_lights(snapshot) if shading == "lit" else ()
+    lights = shaded_lights(snapshot) if shading in ("lit", "gi") else ()
+    gi = (gi or GiSettings()).check() if shading == "gi" else None
+    gi_rng = np.random.default_rng([seed, GI_STREAM])
     n_l = len(lights)
     n_layers = max(1, len(layers))
     out = _empty_ldi_arrays(n_layers, height, width, n_l)
@@ -69,6 +75,8 @@ def render_ldi(
             xi = _stratified_xi(rng, idx.size, dome_samples) if any(l.kind == "dome" for l in lights) else None
             sh = shade(rs, position, normal, dirs[idx], albedo, None, xi, lights)
             color = sh.radiance("lit")
+            if gi is not None:
+                color = color + texel_indirect(rs, position, normal, dirs[idx], albedo, lights, gi, gi_rng)
         else:
             color = albedo
         object_ids = np.asarray([m.object_id for m in snapshot.meshes], np.int32)
@@ -99,7 +107,7 @@ def render_ldi(
         object_paths=_object_paths(snapshot),
         shading=shading,
         scene_path=str(scene_path),
-        extra={"max_layers": int(max_layers)},
+        extra={"max_layers": int(max_layers), **({"gi_bounces": gi.bounces, "gi_spp": gi.spp} if gi else {})},
     )
 
 

@@ -29,7 +29,7 @@ from planner import lights as lightlib
 from planner.raytrace import Hits, RayScene
 from usd_plugin.snapshot import Light, SceneSnapshot, Texture
 
-SHADING_MODES = ("lit", "albedo")
+SHADING_MODES = ("lit", "albedo", "gi")
 
 
 @dataclass

@@ -62,6 +62,7 @@ class BakeSettings:
     raise_p: bool = False
     baseline: float | None = None
     precision: str = "half"
+    gi: object = None  # planner.gi.GiSettings of --shading gi (None: its defaults)
     extra: dict = field(default_factory=dict)
 
 
@@ -99,7 +100,7 @@ def build_flow(scene_path, settings: BakeSettings, views: str = "none", log=prin
     seconds["guard"], t = time.perf_counter() - t, time.perf_counter()
     ctx = dataclasses.replace(ctx, shot=shot.guarded(width, height, guard.pixels))
     ldi = render_ldi(guard.widen(snap), *guard.extended, s.layers, s.shading, shot.frame, str(scene_path),
-                     seed=s.seed, ray_scene=guard.ray_scene, log=log)
+                     seed=s.seed, ray_scene=guard.ray_scene, log=log, gi=s.gi)
     ldi.extra["guard_band"] = guard.pixels
     seconds["shading"], t = time.perf_counter() - t, time.perf_counter()
     shadows = shadow_layers_needed(ldi, domain) if effects.shadows else []

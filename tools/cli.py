@@ -86,7 +86,8 @@ def cmd_ldi(args) -> int:
     effects = resolve_effects(shot, shot.camera, shot.frame, "none", args.shading)
     snap = shot.snapshot(effects.root_time)
     t1 = time.perf_counter()
-    ldi = render_ldi(snap, width, height, args.layers, args.shading, shot.frame, str(args.scene), seed=args.seed)
+    ldi = render_ldi(snap, width, height, args.layers, args.shading, shot.frame, str(args.scene), seed=args.seed,
+                     gi=_gi_settings(args))
     t2 = time.perf_counter()
     ldi.write_exr(out)
     t3 = time.perf_counter()
@@ -120,6 +121,9 @@ def cmd_reference(args) -> int:
             raise MinwarpError(f"--frame-tent {args.frame_tent}: needs --shutter tent (or no --shutter)")
         time_filter = ("tent",) + _reference_numbers("--frame-tent", args.frame_tent, (2,))
     check_reference_options(view, args.baseline, window, time_filter)  # before loading the shot
+    if args.shading_spp is not None:
+        raise MinwarpError(f"--shading-spp {args.shading_spp}: the reference traces one GI path per sample; raise --spp")
+    gi = _gi_settings(args)
     t0 = time.perf_counter()
     shot = Shot.open(args.scene, args.camera, args.frame, args.fstop, args.focus_distance)
     _print_warnings(shot.scene.warnings)
@@ -129,13 +133,14 @@ def cmd_reference(args) -> int:
     t1 = time.perf_counter()
     result = render_reference(
         shot, shot.camera, shot.frame, width, height, args.spp, effects, args.shading, args.seed,
-        view=view, baseline=args.baseline, time_window=window, time_filter=time_filter,
+        view=view, baseline=args.baseline, time_window=window, time_filter=time_filter, gi=gi,
     )
     meta = {
         "minwarp:effects": ",".join(effects.names) or "none",
         "minwarp:spp": args.spp,
         "minwarp:seed": args.seed,
         "minwarp:shading": args.shading,
+        **({"minwarp:bounces": gi.bounces} if args.shading == "gi" else {}),
         "minwarp:frame": shot.frame,
         "minwarp:camera": shot.camera_at(shot.frame).prim_path,
     }
@@ -180,7 +185,7 @@ def cmd_flow(args) -> int:
     settings = BakeSettings(
         camera=args.camera, frame=args.frame, res=args.res, effects=args.effects, pilots=args.pilots,
         layers=args.layers, fstop=args.fstop, focus_distance=args.focus_distance, shading=args.shading,
-        seed=args.seed, baseline=args.baseline, precision=args.precision,
+        seed=args.seed, baseline=args.baseline, precision=args.precision, gi=_gi_settings(args),
     )
     _, _, domain, ldi, model, seconds = build_flow(args.scene, settings, args.views, log=_err)
     t = time.perf_counter()
@@ -236,7 +241,18 @@ def _bake_settings(args):
         pilots=args.pilots, layers=args.layers, fstop=args.fstop, focus_distance=args.focus_distance,
         shading=args.shading, seed=args.seed, tile=args.tile, clusters=args.clusters, shutter=args.shutter,
         max_samples=args.max_samples, raise_p=args.raise_p, baseline=args.baseline, precision=args.precision,
+        gi=_gi_settings(args),
     )
+
+
+def _gi_settings(args):
+    """``--bounces`` / ``--shading-spp`` as :class:`planner.gi.GiSettings` (checked; None unless --shading gi)."""
+    from planner.gi import GiSettings
+
+    if args.shading != "gi":
+        return None
+    spp = GiSettings.spp if args.shading_spp is None else args.shading_spp
+    return GiSettings(args.bounces, spp).check()
 
 
 def cmd_bake(args) -> int:
@@ -444,7 +460,11 @@ def _shot_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--camera", default=None, metavar="PRIM", help="camera prim path (default: the only one)")
     p.add_argument("--frame", type=float, default=None, help="frame (default: layer's minwarp:frame or start)")
     p.add_argument("--res", type=_resolution, default=(256, 256), metavar="WxH", help="image size (default 256x256)")
-    p.add_argument("--shading", choices=("lit", "albedo"), default="lit", help="lit (default) or albedo")
+    p.add_argument("--shading", choices=("lit", "albedo", "gi"), default="lit",
+                   help="lit (default), albedo, or gi (lit + path-traced diffuse indirect light)")
+    p.add_argument("--bounces", type=int, default=3, help="--shading gi: indirect diffuse bounces (default 3)")
+    p.add_argument("--shading-spp", type=int, default=None,
+                   help="--shading gi: paths per LDI texel (default 64; reference: one path per --spp sample)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("-o", "--output", type=Path, required=True, metavar="PATH", help="output file")
 

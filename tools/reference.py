@@ -4,7 +4,8 @@ Every pixel averages ``spp`` stratified samples over the active sample domain (D
 conventions): ``time`` over the shutter interval (object and camera motion), ``lens_u, lens_v``
 over the thin-lens aperture, ``light_u, light_v`` over every area light, ``wavelength`` (chromatic aberration: the ray leaves through the
 undistorted pixel position and the sample is tinted by the wavelength's RGB response), plus the pixel area
-(box filter) and, with a dome light, one cosine-weighted ambient-occlusion ray per sample.
+(box filter) and, with a dome light, one cosine-weighted ambient-occlusion ray per sample; with
+``--shading gi`` one path of ``--bounces`` diffuse bounces per sample (:mod:`planner.gi`).
 Primary rays see only depths inside the camera's clippingRange, as the LDI
 (:meth:`planner.camera.ThinLensCamera.clip_distances`); shadow and dome rays are not clipped.
 Shading is the same function the LDI uses (:func:`planner.shading.shade`), so the reference
@@ -52,6 +53,7 @@ from scipy.stats import qmc
 from planner.camera import ThinLensCamera, concentric_disk
 from planner.effects import Effects
 from planner.flow.aberration import undistort, wavelength_tint
+from planner.gi import DIMS_PER_BOUNCE, GiSettings, path_radiance
 from planner.raytrace import RayScene
 from planner.shading import albedo_at, shade, shaded_lights
 from usd_plugin.errors import MinwarpError
@@ -89,22 +91,26 @@ def render_reference(
     baseline: float | None = None,
     time_window: tuple[float, float] = (-1.0, 1.0),
     time_filter="box",
+    gi: GiSettings | None = None,
 ) -> ReferenceResult:
     """Render ``frame`` of ``scene`` with ``spp`` samples per pixel over ``effects``' domain.
 
     ``view``, ``baseline``, ``time_window`` and ``time_filter`` narrow it to one output of a
     plan (module doc); bad values raise :class:`MinwarpError` naming the command-line flag.
+    ``shading="gi"`` adds one path of ``gi.bounces`` diffuse bounces per sample
+    (:func:`planner.gi.path_radiance`; default :class:`planner.gi.GiSettings`).
     """
     if spp < 1:
         raise ValueError("spp must be >= 1")
     view, density = check_reference_options(view, baseline, time_window, time_filter)
+    bounces = (gi or GiSettings()).check().bounces if shading == "gi" else 0
     start = _time.perf_counter()
     n_pix = width * height
     rng = np.random.default_rng(seed)
     times = _shutter_times(effects, spp, max_time_steps, rng, density)
     n_t = times.size
     offsets = rng.integers(0, n_t, n_pix)
-    layout = _dimension_layout(effects, pixel_filter, scene, camera, frame, shading)
+    layout = _dimension_layout(effects, pixel_filter, scene, camera, frame, shading, bounces)
     points = _sobol(layout.size, spp, seed)
     rotation = rng.random((n_pix, layout.size))
     view_offset = (0.0, 0.0)
@@ -121,7 +127,7 @@ def render_reference(
         snap = scene.snapshot(float(t), camera, base_time=frame)
         rs = RayScene(snap)
         cam = ThinLensCamera(snap.camera, width, height)
-        lights = shaded_lights(snap) if shading == "lit" else ()
+        lights = shaded_lights(snap) if shading in ("lit", "gi") else ()
         pixel, j = _stratum_samples(offsets, tid, n_t, spp)
         for s in range(0, pixel.size, BATCH_RAYS):
             pk, jk = pixel[s : s + BATCH_RAYS], j[s : s + BATCH_RAYS]
@@ -146,20 +152,25 @@ class _Layout:
     dome: int
     wavelength: int
     size: int
+    gi: int = -1  # DIMS_PER_BOUNCE x bounces columns of the indirect path
+    bounces: int = 0
 
 
-def _dimension_layout(effects: Effects, pixel_filter: str, scene, camera, frame, shading) -> _Layout:
+def _dimension_layout(effects: Effects, pixel_filter: str, scene, camera, frame, shading, bounces=0) -> _Layout:
     col = 0
     cols = {}
     for name, on in (
         ("pixel", pixel_filter == "box"),
         ("lens", effects.dof),
         ("light", effects.shadows),
-        ("dome", shading == "lit" and _has_dome(scene, camera, effects.root_time, frame)),
+        ("dome", shading in ("lit", "gi") and _has_dome(scene, camera, effects.root_time, frame)),
         ("wavelength", effects.aberration),
     ):
         cols[name] = col if on else -1
         col += (1 if name == "wavelength" else 2) if on else 0
+    if bounces:
+        cols["gi"], cols["bounces"] = col, bounces
+        col += DIMS_PER_BOUNCE * bounces
     return _Layout(size=max(col, 1), **cols)
 
 
@@ -319,12 +330,15 @@ def _trace_batch(rs, cam, snap, lights, shading, layout: _Layout, pixel, u, view
     sub = type(hits)(hits.t[idx], hits.item[idx], hits.prim[idx], hits.bary[idx])
     position, normal = rs.surface(sub, origins[idx], dirs[idx])
     albedo = albedo_at(snap, sub)
-    if shading == "lit":
+    if shading in ("lit", "gi"):
         light_uv = None
         if layout.light >= 0:
             light_uv = 2.0 * u[idx, layout.light : layout.light + 2] - 1.0
         dome_xi = u[idx, None, layout.dome : layout.dome + 2] if layout.dome >= 0 else None
         radiance = shade(rs, position, normal, dirs[idx], albedo, light_uv, dome_xi, lights).radiance("lit")
+        if layout.bounces:
+            xi = u[idx, layout.gi : layout.gi + DIMS_PER_BOUNCE * layout.bounces].reshape(-1, layout.bounces, DIMS_PER_BOUNCE)
+            radiance = radiance + path_radiance(rs, position, normal, dirs[idx], albedo, lights, xi)
     else:
         radiance = albedo
     if wavelength is not None:
