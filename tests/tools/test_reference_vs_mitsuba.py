@@ -1,25 +1,23 @@
 """The camera model and depth of field agree with an independent renderer (Mitsuba 3).
 
 An unlit (albedo) USD scene with thin-lens depth of field is rendered by ``minwarp reference``
-and by Mitsuba 3's ``thinlens`` sensor with every shape an area emitter of radiance = albedo
-(so both images are the albedo seen through the same lens). Both use a box pixel filter.
+and by Mitsuba 3 (:mod:`tools.mitsuba`: its ``thinlens`` sensor, every shape an area emitter of
+radiance = albedo, so both images are the albedo seen through the same lens). Both use a box
+pixel filter.
 """
 
 from __future__ import annotations
 
-import math
-
-import numpy as np
 import pytest
 from pxr import Gf, Usd, UsdGeom
-from skimage.metrics import structural_similarity
 
-from flowschema.images import srgb_encode
 from planner.effects import resolve_effects
+from tools.quality import ssim_psnr
 from tools.reference import render_reference
 from tools.shot import Shot
 
-mi = pytest.importorskip("mitsuba")
+pytest.importorskip("mitsuba")
+from tools.mitsuba import render_mitsuba  # noqa: E402
 RES = 64
 SPP = 64
 
@@ -56,61 +54,15 @@ def _author(path):
     return path
 
 
-def _mitsuba_render(snap, width, height, spp):
-    mi.set_variant("scalar_rgb")
-    from mitsuba import ScalarTransform4f as T
-
-    cam = snap.camera
-    m = cam.world_from_camera
-    origin, forward, up = m[:3, 3], -m[:3, 2], m[:3, 1]
-    fov = math.degrees(2.0 * math.atan(0.5 * cam.horizontal_aperture / cam.focal_length))
-    scene = {
-        "type": "scene",
-        "integrator": {"type": "direct", "emitter_samples": 1, "bsdf_samples": 0},
-        "sensor": {
-            "type": "thinlens",
-            "fov": fov,
-            "fov_axis": "x",
-            "aperture_radius": cam.lens_radius,
-            "focus_distance": cam.focus_distance,
-            "near_clip": 0.01,
-            "far_clip": 1e5,
-            "to_world": T().look_at(origin=origin.tolist(), target=(origin + forward).tolist(), up=up.tolist()),
-            "film": {"type": "hdrfilm", "width": width, "height": height, "rfilter": {"type": "box"}},
-            "sampler": {"type": "independent", "sample_count": spp},
-        },
-    }
-    for k, item in enumerate(snap.meshes):
-        scene[f"shape{k}"] = _emissive_mesh(f"shape{k}", item)
-    return np.asarray(mi.render(mi.load_dict(scene)))[..., :3]
-
-
-def _emissive_mesh(name, item):
-    """A Mitsuba mesh of a MeshItem, black, emitting its mean albedo as radiance."""
-    color = item.corner_colors.reshape(-1, 3).mean(axis=0).tolist()
-    props = mi.Properties()
-    props["emitter"] = mi.load_dict({"type": "area", "radiance": {"type": "rgb", "value": color}})
-    props["bsdf"] = mi.load_dict({"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}})
-    mesh = mi.Mesh(name, item.points.shape[0], item.triangle_count, props=props)
-    params = mi.traverse(mesh)
-    params["vertex_positions"] = item.points.astype(np.float32).ravel()
-    params["faces"] = item.triangles.astype(np.uint32).ravel()
-    params.update()
-    return mesh
-
-
 def _ssim(a, b):
-    return structural_similarity(
-        srgb_encode(a), srgb_encode(b), gaussian_weights=True, sigma=1.5,
-        use_sample_covariance=False, data_range=1.0, channel_axis=-1,
-    )
+    return ssim_psnr(a, b)[0]
 
 
 def test_thin_lens_depth_of_field_matches_mitsuba(tmp_path):
     shot = Shot.open(_author(tmp_path / "dof.usda"))
     effects = resolve_effects(shot, shot.camera, shot.frame, "dof", "albedo")
     ours = render_reference(shot, shot.camera, shot.frame, RES, RES, SPP, effects, "albedo", seed=1).rgba[..., :3]
-    theirs = _mitsuba_render(shot.snapshot(effects.root_time), RES, RES, SPP)
+    theirs = render_mitsuba(shot.snapshot(effects.root_time), RES, RES, SPP, "albedo", seed=1).rgba[..., :3]
     pinhole = render_reference(
         shot, shot.camera, shot.frame, RES, RES, SPP, resolve_effects(shot, shot.camera, shot.frame, "none", "albedo"),
         "albedo", seed=1,
