@@ -11,7 +11,9 @@ table prints both methods' times (each a whole command: load, render, write) and
 against the ground truth, SSIM (Wang 2004: Gaussian sigma 1.5, sRGB, data range 1) and PSNR,
 and the speed-up of minimal warping over ray tracing at equal SSIM (below 1 where ray tracing
 wins; marked ``>`` when ray tracing did not reach that SSIM within SPP / 2 samples, so the
-factor is a lower bound). Writes the images and a JSON of the table.
+factor is a lower bound). Writes the images and a JSON of the table. A ``gi:WxH`` pass shades both
+methods with path-traced global illumination (``--shading gi``, :mod:`planner.gi`; the root once,
+the ray tracer every sample): paper Table 3's setting, where shading once should pay.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import time
 from pathlib import Path
 
 from flowschema.atomic import write_atomically
+from planner.shading import SHADING_MODES
 from tools import cli
 
 
@@ -103,8 +106,8 @@ def main(argv=None) -> int:
     passes = []
     for item in args.passes.split(","):
         shading, _, res = item.partition(":")
-        if shading not in ("lit", "albedo") or "x" not in res:
-            print(f"demo: --passes {item!r}: expected lit:WxH or albedo:WxH", file=sys.stderr)
+        if shading not in SHADING_MODES or "x" not in res:
+            print(f"demo: --passes {item!r}: expected lit:WxH, albedo:WxH or gi:WxH", file=sys.stderr)
             return 2
         passes.append((shading, res))
     t_all = time.perf_counter()

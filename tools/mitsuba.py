@@ -33,6 +33,8 @@ What is mapped (a snapshot is world space, scene units; colours scene-linear Rec
   already ``intensity 2^exposure colour`` (divided by the area under ``normalize``), in the
   snapshot's units: lengths stay scene units, so nothing is rescaled. Light shapes are black
   and, unlike in minwarp's shading, occlude the other lights' shadow rays.
+- mode ``gi``: as ``lit`` with ``max_depth = 2 + bounces`` and no Russian roulette
+  (:mod:`planner.gi`: ``bounces`` diffuse bounces, next-event estimation at each).
 
 Variant ``scalar_rgb``: ``llvm_ad_rgb`` aborts in this machine's libLLVM (DESIGN.md). Mitsuba
 has no motion blur: render several snapshots and average them. Precision: float32 throughout
@@ -49,7 +51,7 @@ import numpy as np
 
 from usd_plugin.snapshot import CameraState, Light, MeshItem, SceneSnapshot, Texture
 
-MODES = ("albedo", "lit")
+MODES = ("albedo", "lit", "gi")
 VARIANT = "scalar_rgb"
 #: Mitsuba wrap mode of each UsdUVTexture wrap token ('black' is emulated with a border)
 _BLACK = {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}}
@@ -76,15 +78,16 @@ def mitsuba():
 
 
 def render_mitsuba(snapshot: SceneSnapshot, width: int, height: int, spp: int, mode: str = "albedo",
-                   seed: int = 0) -> MitsubaResult:
-    """Render ``snapshot`` with ``spp`` samples per pixel (independent sampler) in ``mode``."""
+                   seed: int = 0, bounces: int = 3) -> MitsubaResult:
+    """Render ``snapshot`` with ``spp`` samples per pixel (independent sampler) in ``mode``
+    (``gi``: ``bounces`` indirect diffuse bounces)."""
     if mode not in MODES:
         raise ValueError(f"mode {mode!r}: not one of {MODES}")
     if spp < 1:
         raise ValueError("spp must be >= 1")
     mi = mitsuba()
     warnings: list[str] = []
-    scene = mi.load_dict(scene_dict(snapshot, width, height, spp, mode, warnings))
+    scene = mi.load_dict(scene_dict(snapshot, width, height, spp, mode, warnings, bounces))
     start = _time.perf_counter()
     out = np.asarray(mi.render(scene, seed=seed, spp=spp), dtype=np.float32)
     seconds = _time.perf_counter() - start
@@ -92,7 +95,7 @@ def render_mitsuba(snapshot: SceneSnapshot, width: int, height: int, spp: int, m
 
 
 def scene_dict(snapshot: SceneSnapshot, width: int, height: int, spp: int, mode: str,
-               warnings: list[str] | None = None) -> dict:
+               warnings: list[str] | None = None, bounces: int = 3) -> dict:
     """The ``mi.load_dict`` description of ``snapshot`` (module doc); ``warnings`` collects what
     could not be mapped exactly (one line each)."""
     mi = mitsuba()
@@ -103,7 +106,8 @@ def scene_dict(snapshot: SceneSnapshot, width: int, height: int, spp: int, mode:
         scene["integrator"] = {"type": "path", "max_depth": 1}
         eye = np.asarray(snapshot.camera.world_from_camera, np.float64)[:3, 3]
     else:
-        scene["integrator"] = {"type": "path", "max_depth": 2, "hide_emitters": True}
+        depth = 2 + (bounces if mode == "gi" else 0)  # gi: + one path vertex per indirect bounce
+        scene["integrator"] = {"type": "path", "max_depth": depth, "rr_depth": depth + 1, "hide_emitters": True}
         for k, light in enumerate(_lights(snapshot)):
             scene[f"light{k}"] = light_dict(light)
     bitmaps: dict[int, object] = {}

@@ -30,3 +30,16 @@ def test_demo_rejects_bad_passes_and_shots(tmp_path, capsys):
     assert demo.main(["--shots", "nope", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "--passes 'shiny:8x8'" in err and "unknown shot 'nope'" in err
+
+
+def test_demo_gi_pass_shades_both_methods_with_global_illumination(tmp_path, capsys):
+    from flowschema.images import read_rgba
+
+    assert demo.main(["--shots", "garden", "--passes", "gi:16x16,lit:16x16", "--spp", "4", "--backend", "cpu",
+                      "--out", str(tmp_path)]) == 0
+    rows = json.loads((tmp_path / "demo.json").read_text())
+    assert [r["shading"] for r in rows] == ["gi", "lit"]
+    assert rows[0]["speedup"] == rows[0]["raytrace_s"] / rows[0]["render_s"]
+    gi, lit = (read_rgba(tmp_path / f"{s}_16x16" / "garden" / "reference.exr")[..., :3].mean() for s in ("gi", "lit"))
+    assert gi > 1.05 * lit  # the ground truth of the gi pass has the indirect light
+    assert "minwarp demo, 16x16, shading gi" in capsys.readouterr().out

@@ -4,5 +4,6 @@
   warp against the optimum pass);
 - :mod:`tools.bench.sweeps` the Pareto sweeps over p, pilots K, tile size and sample count;
 - :mod:`tools.bench.stress` the numerical stress section;
+- :mod:`tools.bench.gi` Table 3 with ``--shading gi`` (shading once against shading every sample);
 - :mod:`tools.bench.report` the JSON, Markdown tables and PNG plots.
 """

@@ -5,7 +5,8 @@ Writes ``DIR/bench.json`` (or ``--json PATH``): ``device``, ``config``, ``table1
 :data:`tools.bench.suite.METHODS`, ``factor`` = time / minwarp's time on the scene), ``table2``
 (seconds per stage), ``per_sample`` (ms per sample by pass, the warp beside the optimum pass,
 tiles skipped), ``targets`` (the issue's claims, each measured and passed or missed),
-``sweeps``, ``stress`` and ``scale`` (:mod:`tools.bench.scale`: ms per megapixel-sample beside the memory
+``sweeps``, ``stress``, ``table3_gi`` (:mod:`tools.bench.gi`: Table 3 with ``--shading gi``, the
+crossover and the 5x5 light-field line) and ``scale`` (:mod:`tools.bench.scale`: ms per megapixel-sample beside the memory
 floor, warp / optimum, peak memory, compile cold / warm; full bench only unless
 MINWARP_BENCH_SCALE=1); ``DIR/bench.md`` (the same as Markdown tables) and ``DIR/pareto.png``
 (time against 1 - SSIM over p, K, tile size and sample count). Files are written atomically.
@@ -22,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tools.bench import scale, stress, suite, sweeps
+from tools.bench import gi, scale, stress, suite, sweeps
 
 
 def _atomic_text(path: Path, text: str) -> None:
@@ -193,6 +194,8 @@ def markdown(result: dict) -> str:
         lines += ["", "Bad input through `minwarp`:", ""]
         for b in s["bad_input"]:
             lines.append(f"- {b['case']}: exit {b['exit_code']}, output written: {b['output_written']}: `{b['message']}`")
+    if result.get("table3_gi"):
+        lines += ["", *gi.markdown(result["table3_gi"])]
     if result.get("scale"):
         lines += scale.markdown_lines(result["scale"])
     for run_notes in result["notes"]:
@@ -269,6 +272,7 @@ def run(quick: bool, out: Path, json_path: Path | None = None, log=print) -> dic
         "stress": stress_out,
         "notes": [n for r in runs for n in r.notes],
     }
+    result["table3_gi"] = gi.run([(r.name, r.context["path"], r.res) for r in runs], cfg.ref_spp, log=log)
     if scale.enabled(quick):
         result["scale"] = scale.run(quick, out, log)
     else:
