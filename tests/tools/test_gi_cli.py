@@ -78,3 +78,26 @@ def test_bad_gi_flags_give_one_line(garden, tmp_path, capsys, verb, flags, needl
     err = capsys.readouterr().err.strip().splitlines()
     assert rc != 0 and not out.exists()
     assert len(err) == 1 and needle in err[0], err
+
+
+def test_reference_gi_is_deterministic_and_zero_bounces_is_lit():
+    import numpy as np
+
+    from planner.effects import Effects
+    from planner.gi import GiSettings
+    from tests.helpers import StaticScene
+    from tests.planner.test_gi import _sphere_room
+    from tools.reference import render_reference
+
+    scene = StaticScene(_sphere_room(0.5))
+    pinhole = Effects(False, False, False, (1.0, 1.0))
+
+    def ref(shading, seed=3, bounces=2):
+        return render_reference(scene, None, 1.0, 8, 8, 8, pinhole, shading, seed=seed, gi=GiSettings(bounces)).rgba
+
+    lit = ref("lit")
+    assert np.array_equal(ref("gi", bounces=0), lit)
+    a = ref("gi")
+    assert np.array_equal(a, ref("gi")) and not np.array_equal(a, ref("gi", seed=4))
+    # the sphere room's closed form (tests/planner/test_gi.py): two bounces add a + a^2 = 0.75 of the direct
+    assert abs(a[..., :3].mean() / lit[..., :3].mean() - 1.75) < 0.05
