@@ -250,9 +250,12 @@ def _gi_settings(args):
     from planner.gi import GiSettings
 
     if args.shading != "gi":
+        given = [f for f, v in (("--bounces", args.bounces), ("--shading-spp", args.shading_spp)) if v is not None]
+        if given:
+            raise MinwarpError(f"{given[0]} {getattr(args, given[0][2:].replace('-', '_'))}: needs --shading gi")
         return None
-    spp = GiSettings.spp if args.shading_spp is None else args.shading_spp
-    return GiSettings(args.bounces, spp).check()
+    return GiSettings(GiSettings.bounces if args.bounces is None else args.bounces,
+                      GiSettings.spp if args.shading_spp is None else args.shading_spp).check()
 
 
 def cmd_bake(args) -> int:
@@ -462,7 +465,7 @@ def _shot_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--res", type=_resolution, default=(256, 256), metavar="WxH", help="image size (default 256x256)")
     p.add_argument("--shading", choices=("lit", "albedo", "gi"), default="lit",
                    help="lit (default), albedo, or gi (lit + path-traced diffuse indirect light)")
-    p.add_argument("--bounces", type=int, default=3, help="--shading gi: indirect diffuse bounces (default 3)")
+    p.add_argument("--bounces", type=int, default=None, help="--shading gi: indirect diffuse bounces (default 3)")
     p.add_argument("--shading-spp", type=int, default=None,
                    help="--shading gi: paths per LDI texel (default 64; reference: one path per --spp sample)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")

@@ -71,6 +71,7 @@ def test_ldi_and_flow_take_the_gi_flags(garden, tmp_path):
     ("ldi", ["--bounces", "-1"], "--bounces -1"),
     ("ldi", ["--shading-spp", "0"], "--shading-spp 0"),
     ("reference", ["--shading-spp", "8", "--spp", "4"], "--shading-spp 8"),
+    ("ldi", ["--shading", "lit", "--bounces", "2"], "--bounces 2: needs --shading gi"),
 ])
 def test_bad_gi_flags_give_one_line(garden, tmp_path, capsys, verb, flags, needle):
     out = tmp_path / "x.exr"
