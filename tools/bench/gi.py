@@ -44,6 +44,16 @@ def _quiet(_message) -> None:
     pass
 
 
+class _NoProgress:
+    """The reference's progress interface, silent (the section logs one line per row)."""
+
+    def step(self, done: int) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
 def _minwarp(path, res, gi, outputs="single", log=_quiet):
     """Bake + CPU replay of ``path`` with ``--shading gi``: (shot, effects, ldi, images, seconds)."""
     from gpu.cpu import CpuExecutor
@@ -75,12 +85,13 @@ def run_shot(name: str, path, res: tuple[int, int], ref_spp: int, gi, log=print,
     w, h = res
     shot, effects, ldi, plan, out, stages = _minwarp(path, res, gi)
     mw_s = sum(stages.values())
-    ref = render_reference(shot, shot.camera, shot.frame, w, h, ref_spp, effects, "gi", seed=1, gi=gi)
+    quiet = _NoProgress()
+    ref = render_reference(shot, shot.camera, shot.frame, w, h, ref_spp, effects, "gi", seed=1, gi=gi, progress=quiet)
     ssim, psnr = ssim_psnr(out["beauty"], ref.rgba)
     target = ssim - SSIM_MATCH
     tried = []
     for spp in [s for s in SPP_LADDER if max_spp is None or s <= max_spp]:
-        rt = render_reference(shot, shot.camera, shot.frame, w, h, spp, effects, "gi", seed=7, gi=gi)
+        rt = render_reference(shot, shot.camera, shot.frame, w, h, spp, effects, "gi", seed=7, gi=gi, progress=quiet)
         tried.append((spp, rt.seconds, *ssim_psnr(rt.rgba, ref.rgba)))
         if tried[-1][2] >= target or rt.seconds > 20.0 * mw_s:
             break
@@ -115,11 +126,13 @@ def run_lightfield(name: str, path, res: tuple[int, int], ref_spp: int, gi, sing
     shot, effects, _, plan, out, stages = _minwarp(path, res, gi, outputs="lightfield:5x5")
     mw_s = sum(stages.values())
     spp = single["raytrace_spp"]
-    one = render_reference(shot, shot.camera, shot.frame, w, h, spp, effects, "gi", seed=7, gi=gi, view=(0.0, 0.0))
+    quiet = _NoProgress()
+    one = render_reference(shot, shot.camera, shot.frame, w, h, spp, effects, "gi", seed=7, gi=gi, progress=quiet)
     scores = []
     for i, j in LIGHTFIELD_CHECK:
         view = (-1.0 + 2.0 * i / 4.0, -1.0 + 2.0 * j / 4.0)
-        ref = render_reference(shot, shot.camera, shot.frame, w, h, ref_spp, effects, "gi", seed=1, gi=gi, view=view)
+        ref = render_reference(shot, shot.camera, shot.frame, w, h, ref_spp, effects, "gi", seed=1, gi=gi, view=view,
+                               progress=quiet)
         scores.append(ssim_psnr(out[f"view_{i}_{j}"], ref.rgba))
     row = {"scene": name, "res": f"{w}x{h}", "views": 25, "n_samples": plan.n_samples, "minwarp_s": mw_s,
            "single_minwarp_s": single["minwarp_s"], "cost_in_single_images": mw_s / single["minwarp_s"],
