@@ -27,6 +27,7 @@ def test_rows_compare_both_methods_with_the_same_shading(tmp_path):
     assert r["speedup"] == pytest.approx(r["raytrace_s"] / r["minwarp_s"])
     assert r["quality_reached"] == (r["raytrace_ssim"] >= r["ssim"] - SSIM_MATCH)
     assert r["equal_time_s"] <= r["minwarp_s"] or r["equal_time_spp"] == 1
+    assert r["equal_time_spp"] >= r["raytrace_spp"] or r["raytrace_s"] > r["minwarp_s"]
     # the crossover: at c* extra seconds per shaded point both methods cost the same
     if r["crossover_us"] not in (None, 0.0):
         c = r["crossover_us"] * 1e-6

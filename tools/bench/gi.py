@@ -93,7 +93,8 @@ def run_shot(name: str, path, res: tuple[int, int], ref_spp: int, gi, log=print,
     for spp in [s for s in SPP_LADDER if max_spp is None or s <= max_spp]:
         rt = render_reference(shot, shot.camera, shot.frame, w, h, spp, effects, "gi", seed=7, gi=gi, progress=quiet)
         tried.append((spp, rt.seconds, *ssim_psnr(rt.rgba, ref.rgba)))
-        if tried[-1][2] >= target or rt.seconds > 20.0 * mw_s:
+        reached = any(t[2] >= target for t in tried)
+        if (reached and rt.seconds > mw_s) or rt.seconds > 20.0 * mw_s:  # equal quality and equal time found
             break
     eq_q = next((t for t in tried if t[2] >= target), tried[-1])
     eq_t = ([t for t in tried if t[1] <= mw_s] or tried[:1])[-1]
