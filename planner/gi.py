@@ -50,7 +50,9 @@ class GiSettings:
     """``--bounces`` (indirect bounces N, 0 = lit) and ``--shading-spp`` (paths per LDI texel)."""
 
     bounces: int = 3
-    spp: int = 64
+    #: 16, not more: on Garden 128² (dof, sphere light + dome) 64 paths per texel took 60.5 s of
+    #: shading for SSIM .966 against the 256-spp ground truth, 16 took 7.4 s for .964 (bench gi)
+    spp: int = 16
 
     def check(self) -> "GiSettings":
         if not (isinstance(self.bounces, (int, np.integer)) and 0 <= self.bounces <= 64):

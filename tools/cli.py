@@ -467,7 +467,7 @@ def _shot_args(p: argparse.ArgumentParser) -> None:
                    help="lit (default), albedo, or gi (lit + path-traced diffuse indirect light)")
     p.add_argument("--bounces", type=int, default=None, help="--shading gi: indirect diffuse bounces (default 3)")
     p.add_argument("--shading-spp", type=int, default=None,
-                   help="--shading gi: paths per LDI texel (default 64; reference: one path per --spp sample)")
+                   help="--shading gi: paths per LDI texel (default 16; reference: one path per --spp sample)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("-o", "--output", type=Path, required=True, metavar="PATH", help="output file")
 
