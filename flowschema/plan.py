@@ -14,6 +14,16 @@ skipped: the inverse flow never moves there); cluster c updates at step i when
 Aggregation is a sparse matrix A (n_s x n_o) in CSR form over samples: output image o is
 ``sum_i A[i, o] * image_i`` over defined pixels, renormalised where pixels are undefined.
 All arrays are NumPy; the file form is the ``MinwarpPlan_1`` prim (see :mod:`flowschema.usd_io`).
+
+**Nested levels** (issue 12, error-targeted planning; :mod:`planner.levels`). A plan made with a
+tolerance > 0 orders its samples as ``L`` nested levels: ``sample_level[i]`` is the level of step
+i (level 0 the coarsest); the grid samples of levels ``<= l`` are a stratified subset of those of
+level ``l + 1``, and the traversal visits the levels one after the other (each level a subtree
+set hanging from the root), so an executor knows every level's aggregate when the level ends.
+Level l's edges move a pixel at most ``level_p[l]`` pixels (``level_p[L - 1] == p``, each
+coarser level twice the next). ``tolerance`` is the error the executors' stop rule aims at
+(:mod:`gpu.executor`, :class:`~gpu.executor.StopRule`). A plan without levels
+(``sample_level is None``, tolerance 0) is today's fixed plan.
 """
 
 from __future__ import annotations
@@ -25,6 +35,9 @@ import numpy as np
 from flowschema.domain import SampleDomain
 
 PLAN_FORMAT_VERSION = 1
+#: default ``--tolerance`` of ``plan``, ``bake`` and ``render`` (estimated mean relative RGB error,
+#: :func:`gpu.executor.relative_error`): chosen from the tolerance sweep of ``minwarp bench``
+DEFAULT_TOLERANCE = 0.02
 
 
 @dataclass(frozen=True)
@@ -54,6 +67,35 @@ class Plan:
     outputs: tuple[OutputSpec, ...]
     seed: int = 0
     planning_seconds: dict[str, float] = field(default_factory=dict)
+    tolerance: float = 0.0  # the stop rule's target: estimated mean relative |RGB error| (gpu.executor)
+    sample_level: np.ndarray | None = None  # (n_s,) int32 level of each step (0 coarsest), None: one level
+    level_p: np.ndarray | None = None  # (L,) float64 largest pixel motion per edge of each level (pixels)
+
+    @property
+    def n_levels(self) -> int:
+        return 1 if self.sample_level is None else int(len(self.level_p))
+
+    def step_p(self) -> np.ndarray:
+        """(n_s,) float64: the largest pixel motion of the edge that produces each step."""
+        if self.sample_level is None:
+            return np.full(self.n_samples, float(self.p))
+        return np.asarray(self.level_p, np.float64)[np.asarray(self.sample_level, np.int64)]
+
+    def level_summary(self) -> list[dict]:
+        """Per level: ``level``, ``p``, ``steps`` (warps of the level, connection samples included),
+        ``weighted`` (samples of the level that carry aggregation weight) and ``samples`` (weighted
+        samples of this level and the coarser ones: the nested set the level's aggregate averages)."""
+        level = np.zeros(self.n_samples, np.int64) if self.sample_level is None else np.asarray(self.sample_level)
+        indptr = np.asarray(self.aggregation[0])
+        weighted = np.diff(indptr) > 0
+        out, cum = [], 0
+        for lv in range(self.n_levels):
+            sel = level == lv
+            n_w = int(np.count_nonzero(sel & weighted))
+            cum += n_w
+            out.append({"level": lv, "p": float(self.step_p()[sel][0]) if sel.any() else float(self.p),
+                        "steps": int(np.count_nonzero(sel)), "weighted": n_w, "samples": cum})
+        return out
 
     @property
     def n_samples(self) -> int:

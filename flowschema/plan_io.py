@@ -11,6 +11,11 @@ The layout (every value authored, so stock USD reads it without the plugin):
   ``clusterBounds`` double[] k x n_d; ``clusterUpdates`` int[] n_s x k (0/1);
 - ``minwarp:plan:aggregation:*`` CSR over samples; ``values`` has nnz or 3 nnz entries (RGB
   weights when the domain has a wavelength dimension);
+- nested levels (issue 12; only a plan made with a tolerance > 0 has them, so a fixed plan's
+  layer is byte for byte what it was): ``customData["minwarp"]["levels"]`` on the plan prim, a
+  dictionary ``{tolerance: double, levelP: double[] (L,), sampleLevel: int[] (n_s,)}``
+  (:data:`LEVELS_KEY`, :func:`levels_value`; checked on reading: levels rising along the
+  traversal from 0, every p finite and > 0);
 - ``minwarp:outputs:names/kinds/params`` (params as JSON); ``minwarp:plan:stages/stageSeconds``
   are authored empty: planning times go to ``<layer stem>.timings.json`` beside the layer
   (:func:`timings_path`), so plan layers are byte-identical for the same inputs and seed.
@@ -97,6 +102,50 @@ def finite_or_error(values: np.ndarray, where: str, what: str) -> np.ndarray:
     return values
 
 
+#: the plan prim's customData key of the nested levels (``SetCustomDataByKey`` nests at ':')
+LEVELS_KEY = "minwarp:levels"
+
+
+def levels_value(plan: Plan) -> dict | None:
+    """The :data:`LEVELS_KEY` customData of ``plan``, None for a fixed plan (tolerance 0)."""
+    from pxr import Vt
+
+    if plan.sample_level is None and not plan.tolerance:
+        return None
+    value = {"tolerance": float(plan.tolerance)}
+    if plan.sample_level is not None:
+        value["levelP"] = Vt.DoubleArray.FromNumpy(np.ascontiguousarray(plan.level_p, np.float64))
+        value["sampleLevel"] = Vt.IntArray.FromNumpy(np.ascontiguousarray(plan.sample_level, np.int32))
+    return value
+
+
+def read_levels(prim, n_s: int, where: str) -> dict:
+    """``{tolerance, sample_level, level_p}`` for :class:`Plan` from :data:`LEVELS_KEY`; MinwarpError
+    naming the prim when the levels are malformed."""
+    value = prim.GetCustomDataByKey(LEVELS_KEY)
+    if value is None:
+        return {}
+    what = f"{where}: {prim.GetPath()} customData {LEVELS_KEY}"
+    try:
+        tolerance = float(value.get("tolerance", 0.0))
+        level_p = np.asarray(value["levelP"], np.float64) if "levelP" in value else None
+        sample_level = np.asarray(value["sampleLevel"], np.int64) if "sampleLevel" in value else None
+    except (AttributeError, TypeError, ValueError) as err:
+        raise MinwarpError(f"{what} is not a dictionary of numbers ({err})") from None
+    if not (np.isfinite(tolerance) and tolerance >= 0.0):
+        raise MinwarpError(f"{what}: tolerance {tolerance} is not a number >= 0")
+    if (level_p is None) != (sample_level is None):
+        raise MinwarpError(f"{what}: needs both levelP and sampleLevel")
+    if level_p is None:
+        return {"tolerance": tolerance}
+    if (sample_level.shape != (n_s,) or level_p.ndim != 1 or level_p.size < 1 or not np.all(np.isfinite(level_p))
+            or np.any(level_p <= 0) or sample_level[0] != 0 or np.any(np.diff(sample_level) < 0)
+            or sample_level[-1] >= level_p.size):
+        raise MinwarpError(f"{what}: sampleLevel must hold {n_s} levels rising from 0 below {level_p.size} "
+                           "and levelP finite p > 0")
+    return {"tolerance": tolerance, "sample_level": sample_level.astype(np.int32), "level_p": level_p}
+
+
 def plan_values(plan: Plan) -> dict:
     """The ``minwarp:plan:*`` / ``minwarp:outputs:*`` attribute values of ``plan``."""
     from pxr import Vt
@@ -132,6 +181,7 @@ def plan_values(plan: Plan) -> dict:
         # inputs and seed give byte-identical plan layers
         "minwarp:plan:stages": [],
         "minwarp:plan:stageSeconds": doubles([]),
+        **({LEVELS_KEY: levels} if (levels := levels_value(plan)) is not None else {}),
     }
 
 
@@ -206,6 +256,7 @@ def read_plan_prim(prim, domain: SampleDomain, resolution: tuple[int, int], wher
         outputs=tuple(OutputSpec(n, kd, pr) for n, kd, pr in zip(names, kinds, params)),
         seed=int(get("minwarp:plan:seed")),
         planning_seconds=dict(zip(stages, seconds.tolist())),
+        **read_levels(prim, n_s, where),
     )
 
 
@@ -224,6 +275,8 @@ def plan_info(plan: Plan, file_bytes: int | None = None) -> dict:
         },
         "clusters": int(plan.cluster_bounds.shape[0]),
         "outputs": [{"name": o.name, "kind": o.kind} for o in plan.outputs],
+        "tolerance": float(plan.tolerance),
+        "levels": plan.level_summary(),
         "planning_seconds": dict(plan.planning_seconds),
         **({"file_bytes": file_bytes} if file_bytes is not None else {}),
     }

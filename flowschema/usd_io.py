@@ -72,8 +72,8 @@ from flowschema.captured import captured_output
 from flowschema.domain import SampleDomain
 from flowschema.flow import FlowModel
 from flowschema.ldi import Ldi
-from flowschema.plan_io import (check_schema_types, finite_or_error, plan_info, plan_values, read_plan_prim, read_timings,
-                                schema_value, timings_path)
+from flowschema.plan_io import (LEVELS_KEY, check_schema_types, finite_or_error, plan_info, plan_values,
+                                read_plan_prim, read_timings, schema_value, timings_path)
 from usd_plugin import register as reg
 from usd_plugin.errors import MinwarpError
 from usd_plugin.validators import (FLOW_SIDE_CAR_FORMAT, asset_as_file, flow_channel_names,
@@ -236,6 +236,10 @@ def values_digest(*prims) -> str:
             type_name = str(specs[0].typeName) if specs else str(attr.GetTypeName())
             digest.update(f"{attr.GetName()}:{type_name}".encode() + b"\0")
             digest.update(_value_bytes(attr.Get()))
+        levels = prim.GetCustomDataByKey(LEVELS_KEY)  # a plan's nested levels (issue 12), when it has them
+        if isinstance(levels, dict):
+            for key in sorted(levels):
+                digest.update(f"{LEVELS_KEY}:{key}".encode() + b"\0" + _value_bytes(levels[key]))
     return digest.hexdigest()[:32]
 
 
@@ -310,7 +314,10 @@ def _stage(ldi: Ldi, flow: FlowModel, scene_rel: str, precision: str, side_cars,
         values[pre + "coverage"] = float(np.mean(ldi.coverage[k]))
         values[pre + "depthRange"] = Gf.Vec2f(*depth_range)
     values.update(plan_values or {})
+    levels = values.pop(LEVELS_KEY, None)  # nested levels: customData (flowschema.plan_io)
     _author(plan, values, defaults=("minwarp:plan:", "minwarp:outputs:"))
+    if levels is not None:
+        plan.SetCustomDataByKey(LEVELS_KEY, levels)
     model = stage.DefinePrim(FLOW_PATH, reg.FLOW_TYPE)
     _author(model, {
         "minwarp:flow:kernel": flow.kernel,
@@ -521,7 +528,7 @@ def _check_digest(path, plan, model) -> None:
     """After every specific check has passed: MinwarpError when a value differs from the one
     written (:func:`values_digest`), which no range check can see."""
     ours = plan.GetCustomData().get("minwarp")
-    if ours is not None and (not isinstance(ours, dict) or not set(ours) <= {"contentId", "digest"}):
+    if ours is not None and (not isinstance(ours, dict) or not set(ours) <= {"contentId", "digest", "levels"}):
         raise MinwarpError(f"{path}: {plan.GetPath()} customData 'minwarp' is {ours!r}, not a content id and "
                            f"digest: the file is corrupt")
     stored = plan.GetCustomDataByKey(DIGEST)

@@ -558,14 +558,16 @@ class CpuExecutor:
     clusters (False searches every tile at every step); ``on_sample(state)``: called after each
     step with a :class:`SampleState`; ``threads``: numba threads (None: numba's default, one
     thread for frames up to :data:`SMALL_WORK` pixel-layers);
-    ``premultiplied``: premultiply RGB by alpha in the result (default straight RGB).
+    ``premultiplied``: premultiply RGB by alpha in the result (default straight RGB);
+    ``tolerance``: the stop rule's target on a plan with nested levels (None: the plan's, 0: every
+    level; :class:`gpu.executor.StopRule`).
     """
 
     name = "cpu"
 
     def __init__(self, search: str = "occlusion", sort_layers: bool = True, subpixel: bool = True,
                  skip_tiles: bool = True, on_sample: Callable[[SampleState], None] | None = None,
-                 threads: int | None = None, premultiplied: bool = False):
+                 threads: int | None = None, premultiplied: bool = False, tolerance: float | None = None):
         if search not in SEARCH_MODES:
             raise ValueError(f"search must be one of {SEARCH_MODES}, got {search!r}")
         self.search = search
@@ -575,6 +577,7 @@ class CpuExecutor:
         self.on_sample = on_sample
         self.threads = threads
         self.premultiplied = premultiplied
+        self.tolerance = tolerance
 
     def replay(self, ldi: Ldi, flow: FlowModel, plan: Plan, progressive: float = 1.0,
                stats: dict | None = None) -> dict[str, np.ndarray]:
@@ -602,9 +605,11 @@ class CpuExecutor:
         if not self.skip_tiles:
             clusters = np.zeros_like(clusters)
         n_ty, n_tx = clusters.shape
-        radius = ex.search_radius(plan.p)
+        radii = ex.step_radii(plan, n_steps)  # per step: its level's p (gpu.executor)
         mode = SEARCH_MODES.index(self.search)
-        reach = (radius if mode == 1 else 1) + 1  # the flow a search and its shading read: see gpu.warp
+        stop = ex.make_stop_rule(plan, self.tolerance, clusters.shape, tile, h, w)
+        ends = ex.level_ends(plan, n_steps) if stop is not None else {}
+        every_tile = np.arange(n_ty * n_tx, dtype=np.int32)
         coeffs = flow.basis().coefficients(plan.samples[:n_steps]) if flow.n_pilots else np.zeros((n_steps, 0))
         kappa, ztol = float(ex.DISTANCE_WEIGHT), float(ex.SUBPIXEL_DEPTH_TOLERANCE)
         full_request = self.on_sample is not None or self.search == "splat"  # states show the whole flow
@@ -633,11 +638,17 @@ class CpuExecutor:
         peak = 0
         splat_buf = None
 
+        steps_done = 0
         for step in ex.traversal(plan, n_steps):
             i = step.index
+            steps_done = i + 1
             t0 = time.perf_counter()
             active = all_tiles if i == 0 or self.search == "splat" else (
                 ex.active_tiles(plan, clusters, i) if self.skip_tiles else all_tiles)
+            if stop is not None and i > 0:
+                active = (active.astype(bool) & ~stop.converged).astype(np.uint8)  # converged tiles stop
+            radius = int(radii[i])
+            reach = (radius if mode == 1 else 1) + 1  # the flow a search and its shading read: see gpu.warp
             outs, vals = ex.aggregation_row(plan, i)
             row = np.zeros((n_o, n_c))
             for o, a in zip(outs, vals):
@@ -688,19 +699,29 @@ class CpuExecutor:
             else:
                 pool.release(slots, n_tx, h, w, acc)
             peak = max(peak, len(states))
+            all_done = False
+            if i in ends:  # a level ended: flush what alive states still owe, estimate, stop tiles
+                for alive in states.values():
+                    pool.accumulate_now(alive, every_tile, n_tx, h, w, acc)
+                all_done = stop.end_level(ends[i], *(a.reshape((n_o, h, w) + a.shape[2:]) for a in acc))
             t4 = time.perf_counter()
             timing["request"] += t1 - t0
             timing["search"] += t2 - t1
             timing["shade"] += t3 - t2
             timing["aggregate"] += t4 - t3
+            if all_done:
+                break
         t = time.perf_counter()
         for slots in states.values():  # a progressive replay ends with states still on the stack
             pool.release(slots, n_tx, h, w, acc)
         timing["aggregate"] += time.perf_counter() - t
 
         acc_rgb, acc_w, acc_cov = (a.reshape((n_o, h, w) + a.shape[2:]) for a in acc)
+        if stop is not None:
+            stop.apply(acc_rgb, acc_w, acc_cov)
         images = ex.finalize(acc_rgb, acc_w, total, self.premultiplied, acc_cov=acc_cov)
         if stats is not None:
+            n_steps = steps_done
             n_warp = max(n_steps - 1, 0)
             stats.update({
                 "executor": self.name,
@@ -721,6 +742,9 @@ class CpuExecutor:
                 "state_bytes": pool.nbytes + cand.nbytes + jac.nbytes + need.nbytes,
                 "max_stack_depth": plan.max_stack_depth,
                 "sorted_layers": scene.sorted,
+                "samples_warped": tiles_searched / max(active.size, 1),
+                "levels": plan.n_levels,
+                **(stop.stats() if stop is not None else {}),
             })
         return {spec.name: images[o] for o, spec in enumerate(plan.outputs)}
 
@@ -767,6 +791,7 @@ def path_plan(plan: Plan, index: int) -> Plan:
         stack_pops=np.zeros(n, np.int32), stack_pushes=(np.arange(n) < n - 1).astype(np.uint8),
         cluster_updates=np.asarray(plan.cluster_updates)[path] if np.ndim(plan.cluster_updates) == 2 else plan.cluster_updates,
         aggregation=(rows, np.arange(plan.n_outputs, dtype=np.int64), values),
+        sample_level=None if plan.sample_level is None else np.asarray(plan.sample_level)[path],
     )
 
 

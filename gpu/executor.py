@@ -42,6 +42,20 @@ Conventions (both executors):
   renormalised over the defined ones. RGB is the mean over covered samples (straight; the
   premultiplied form is the mean over defined samples, the environment counting black), alpha
   the coverage fraction of the defined samples. Float64 accumulators, float32 RGBA out.
+- **Nested levels and the stop rule** (issue 12, :class:`StopRule`): a plan with levels
+  (:attr:`flowschema.plan.Plan.sample_level`) searches step i with radius
+  ``search_radius(level_p[level_i])`` (:func:`step_radii`). When a level ends, the executor
+  hands its accumulators (every sample so far, pending tile weights flushed) to the stop rule,
+  which forms the premultiplied result ``I_l`` of the nested set and, from level 1 on, the
+  per-pixel difference to the previous level's result ``I_(l-1)``,
+  ``d(x) = mean_o mean_c |I_l - I_(l-1)| / (mean_c I_l + RELATIVE_ERROR_EPS)`` (mean over the
+  outputs o and the RGB channels c). The estimated error of ``I_l`` at x is
+  ``estimate_gain(n) d(x)`` (:func:`estimate_gain`), its mean over a tile the tile's estimate. A
+  tile whose estimate is below the tolerance has converged: its result is frozen at ``I_l`` and
+  it is never searched or shaded again (it joins the tiles that do not update, so its
+  neighbours see its last NNF in their halo); the others refine with the next level; the
+  replay ends when every tile has converged. CPU and GL run this same code on their
+  accumulators (float64 on the CPU, float32 on GL), so their NNFs agree.
 """
 
 from __future__ import annotations
@@ -72,6 +86,10 @@ JACOBIAN_JUMP = 0.5
 SUBPIXEL_DEPTH_TOLERANCE = 0.05
 #: lights whose light sample (light_u, light_v) goes through the elliptical disk map
 ELLIPTICAL_LIGHT_KINDS = ("disk", "sphere", "distant")
+
+
+#: brightness floor of the relative error (scene-linear radiance; ~ sRGB 0.15): see :class:`StopRule`
+RELATIVE_ERROR_EPS = 0.02
 
 
 @runtime_checkable
@@ -324,6 +342,142 @@ def active_tiles(plan: Plan, clusters: np.ndarray, i: int) -> np.ndarray:
         return np.zeros(clusters.shape, np.uint8)
     row = np.concatenate([upd[i].astype(bool), [False]])
     return row[np.where(clusters >= 0, clusters, upd.shape[1])].astype(np.uint8)
+
+
+def step_radii(plan: Plan, n_steps: int | None = None) -> np.ndarray:
+    """(n_steps,) int64 search radius of every step: ``search_radius`` of its level's p (of
+    ``plan.p`` for a plan without levels)."""
+    n = plan.n_samples if n_steps is None else int(n_steps)
+    step_p = plan.step_p()[:n]
+    if np.any(~np.isfinite(step_p)) or np.any(step_p <= 0):
+        raise MinwarpError("plan: a level's p is not a finite number > 0")
+    return np.array([search_radius(v) for v in step_p], np.int64)
+
+
+def relative_error(test: np.ndarray, ref: np.ndarray, eps: float = RELATIVE_ERROR_EPS) -> np.ndarray:
+    """(..., H, W) float64 per-pixel relative error ``mean_c |test_c - ref_c| / (mean_c ref_c + eps)``
+    of RGB images (..., H, W, >= 3) (premultiplied, scene-linear; ``eps`` the brightness floor,
+    :data:`RELATIVE_ERROR_EPS`): the error ``--tolerance`` and the measured error use."""
+    t = np.asarray(test, np.float64)[..., :3]
+    r = np.asarray(ref, np.float64)[..., :3]
+    return np.abs(t - r).mean(axis=-1) / (np.abs(r).mean(axis=-1) + eps)
+
+
+def estimate_gain(n_dims: int) -> float:
+    """Factor from the difference of two consecutive nested levels to the estimated error of the
+    finer one. Level l has ``2^n`` times the samples of level l-1 (n coarsened dimensions); a
+    stratified estimate of an integrand with edges converges as ``N^-(1/2 + 1/(2n))``, so the
+    error shrinks by ``r = 2^-((n+1)/2)`` per level, and ``|I_l - I_(l-1)|`` ~
+    ``e_l sqrt(1 + 1/r^2)`` for errors of independent sign: ``e_l = r / sqrt(1 + r^2) |I_l - I_(l-1)|``."""
+    r = 2.0 ** (-(max(int(n_dims), 1) + 1) / 2.0)
+    return r / math.sqrt(1.0 + r * r)
+
+
+def level_ends(plan: Plan, n_steps: int) -> dict[int, int]:
+    """{step: level} of the last step of every level within the first ``n_steps`` (a plan with
+    levels; {} without); MinwarpError when the levels are not in traversal order."""
+    if plan.sample_level is None:
+        return {}
+    lv = np.asarray(plan.sample_level, np.int64)
+    if lv.shape != (plan.n_samples,) or np.any(np.diff(lv) < 0) or lv[0] != 0 or lv.max() >= plan.n_levels:
+        raise MinwarpError("plan: sample levels must start at 0, rise along the traversal and match levelP")
+    ends = {int(i): int(lv[i]) for i in np.flatnonzero(np.diff(lv) != 0) if i < n_steps}
+    if n_steps == plan.n_samples:
+        ends[plan.n_samples - 1] = int(lv[-1])
+    return ends
+
+
+class StopRule:
+    """The per-tile error estimate and stop rule of nested levels (module docstring).
+
+    ``tolerance`` (mean relative error, :func:`relative_error`), the tile grid ``(n_ty, n_tx)``
+    of ``tile`` px over an ``h`` x ``w`` image, ``n_dims`` the coarsened sample dimensions.
+    :meth:`end_level` takes the executor's accumulators at a level's end; :attr:`converged`
+    (n_ty, n_tx) bool tells which tiles stop; :meth:`apply` puts the frozen results back before
+    :func:`finalize`; :attr:`pixel_estimate` (H, W) float64 is the estimated error of what each
+    pixel shows (NaN before level 1 ends)."""
+
+    def __init__(self, tolerance: float, grid: tuple[int, int], tile: int, h: int, w: int, n_dims: int):
+        self.tolerance = float(tolerance)
+        self.tile, self.h, self.w = int(tile), int(h), int(w)
+        self.converged = np.zeros(grid, bool)
+        self.tile_estimate = np.full(grid, np.nan)
+        self.tile_level = np.full(grid, -1, np.int64)
+        self.pixel_estimate = np.full((h, w), np.nan)
+        self.gain = estimate_gain(n_dims)
+        self.levels_done = 0
+        self._prev = None
+        self._frozen_mask = np.zeros((h, w), bool)
+        self._frozen: tuple | None = None
+
+    def _pixels(self, tiles: np.ndarray) -> np.ndarray:
+        """(H, W) bool: the pixels of the (n_ty, n_tx) tile mask."""
+        t = self.tile
+        return np.repeat(np.repeat(tiles, t, axis=0), t, axis=1)[: self.h, : self.w]
+
+    def end_level(self, level: int, acc_rgb: np.ndarray, acc_w: np.ndarray, acc_cov: np.ndarray) -> bool:
+        """Level ``level`` ended with the accumulators acc_rgb (n_o, H, W, 3), acc_w (n_o, H, W, C)
+        and acc_cov (n_o, H, W) of every sample so far; True when every tile has converged."""
+        w = np.broadcast_to(acc_w, acc_rgb.shape)
+        cur = np.divide(acc_rgb, w, out=np.zeros(acc_rgb.shape), where=w > 0)
+        open_tiles = ~self.converged
+        self.tile_level[open_tiles] = level
+        if self._prev is not None:
+            d = relative_error(self._prev, cur).mean(axis=0) * self.gain  # (H, W), mean over outputs
+            t = self.tile
+            n_ty, n_tx = self.converged.shape
+            pad = np.zeros((n_ty * t, n_tx * t))
+            pad[: self.h, : self.w] = d
+            count = np.zeros_like(pad)
+            count[: self.h, : self.w] = 1.0
+            est = pad.reshape(n_ty, t, n_tx, t).sum(axis=(1, 3)) / count.reshape(n_ty, t, n_tx, t).sum(axis=(1, 3))
+            open_px = self._pixels(open_tiles)
+            self.pixel_estimate[open_px] = d[open_px]
+            self.tile_estimate[open_tiles] = est[open_tiles]
+            newly = open_tiles & (est < self.tolerance)
+            if newly.any():
+                px = self._pixels(newly)
+                if self._frozen is None:
+                    self._frozen = (np.zeros_like(acc_rgb), np.zeros_like(acc_w), np.zeros_like(acc_cov))
+                for dst, src in zip(self._frozen, (acc_rgb, acc_w, acc_cov)):
+                    dst[:, px] = src[:, px]
+                self._frozen_mask |= px
+                self.converged |= newly
+        self._prev = cur
+        self.levels_done = level + 1
+        return bool(self.converged.all())
+
+    def apply(self, acc_rgb: np.ndarray, acc_w: np.ndarray, acc_cov: np.ndarray) -> None:
+        """Put the frozen results of the converged tiles into the final accumulators (in place)."""
+        if self._frozen is not None:
+            px = self._frozen_mask
+            for dst, src in zip((acc_rgb, acc_w, acc_cov), self._frozen):
+                dst[:, px] = src[:, px]
+
+    @property
+    def estimated_error(self) -> float:
+        """Mean over pixels of :attr:`pixel_estimate` (NaN before level 1 ends)."""
+        e = self.pixel_estimate
+        return float(np.mean(e)) if e.size and np.all(np.isfinite(e)) else float("nan")
+
+    def stats(self) -> dict:
+        """The replay's ``stats`` keys of the stop rule."""
+        return {"tolerance": self.tolerance, "estimated_error": self.estimated_error,
+                "levels_replayed": self.levels_done,
+                "converged_fraction": float(self.converged.mean()) if self.converged.size else 1.0,
+                "tiles_final_level": [int(np.count_nonzero(self.tile_level == lv)) for lv in range(self.levels_done)]}
+
+
+def make_stop_rule(plan: Plan, tolerance: float | None, grid: tuple[int, int], tile: int, h: int, w: int):
+    """The :class:`StopRule` of a replay, None for a plan without levels. ``tolerance``: None for
+    the plan's; 0 replays every level (the estimate is still made)."""
+    if plan.sample_level is None:
+        return None
+    tol = float(plan.tolerance if tolerance is None else tolerance)
+    if not (math.isfinite(tol) and tol >= 0.0):
+        raise MinwarpError(f"--tolerance {tolerance}: must be a finite number >= 0")
+    n_dims = sum(1 for name in plan.domain.names if not name.startswith("view"))
+    return StopRule(tol, grid, tile, h, w, n_dims)
 
 
 def n_progressive_steps(n_samples: int, fraction: float) -> int:

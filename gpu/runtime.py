@@ -93,14 +93,16 @@ class _Buffers:
 class GlExecutor:
     """Replays plans with OpenGL compute shaders. Options as :class:`gpu.cpu.CpuExecutor`
     (``search``, ``sort_layers``, ``subpixel``, ``skip_tiles``, ``on_sample``, ``premultiplied``),
-    plus ``ctx``: a moderngl context (default: :func:`gpu.context.create_context`, created on
+    plus ``tolerance`` (the stop rule of nested levels, :class:`gpu.executor.StopRule`; None:
+    the plan's) and ``ctx``: a moderngl context (default: :func:`gpu.context.create_context`, created on
     first use and kept). ``on_sample(state)`` receives a :class:`gpu.cpu.SampleState` read back
     from the GPU after every step (slow; for tests and tools)."""
 
     name = "gl"
 
     def __init__(self, ctx=None, search: str = "occlusion", sort_layers: bool = True, subpixel: bool = True,
-                 skip_tiles: bool = True, on_sample: Callable | None = None, premultiplied: bool = False):
+                 skip_tiles: bool = True, on_sample: Callable | None = None, premultiplied: bool = False,
+                 tolerance: float | None = None):
         if search not in SEARCH_MODES:
             raise ValueError(f"search must be one of {SEARCH_MODES}, got {search!r}")
         self._ctx = ctx
@@ -111,6 +113,7 @@ class GlExecutor:
         self.skip_tiles = skip_tiles
         self.on_sample = on_sample
         self.premultiplied = premultiplied
+        self.tolerance = tolerance
         self._programs: dict = {}
 
     @property
@@ -191,7 +194,10 @@ class _Replay:
         if not owner.skip_tiles:
             clusters = np.zeros_like(clusters)
         self.clusters = clusters
-        self.radius = ex.search_radius(plan.p)
+        self.radii = ex.step_radii(plan, n_steps)  # per step: its level's p
+        self.radius = int(self.radii[0])
+        self.stop = ex.make_stop_rule(plan, owner.tolerance, clusters.shape, self.tile, h, w)
+        self.ends = ex.level_ends(plan, n_steps) if self.stop is not None else {}
         self.coeffs = (flow.basis().coefficients(plan.samples[:n_steps]) if flow.n_pilots
                        else np.zeros((n_steps, 0)))
         self._compile()
@@ -419,6 +425,20 @@ class _Replay:
             scene=self.scene, covered=rgba[..., 3] == 1,
         )
 
+    def read_accumulators(self):
+        """(acc_rgb (n_o, H, W, 3), acc_w (n_o, H, W, C), acc_cov (n_o, H, W)) float64 from the
+        float32 accumulator images."""
+        n_o = self.plan.n_outputs
+        n_c = 3 if np.ndim(self.plan.aggregation[2]) == 2 else 1
+        acc_rgb = np.zeros((n_o, self.h, self.w, 3), np.float64)
+        acc_w = np.zeros((n_o, self.h, self.w, n_c), np.float64)
+        acc_cov = np.zeros((n_o, self.h, self.w), np.float64)
+        for o, (t_rgb, t_w) in enumerate(self.acc):
+            rgbc = np.frombuffer(t_rgb.read(), np.float32).reshape(self.h, self.w, 4)
+            acc_rgb[o], acc_cov[o] = rgbc[..., :3], rgbc[..., 3]
+            acc_w[o] = np.frombuffer(t_w.read(), np.float32).reshape(self.h, self.w, 4)[..., :n_c]
+        return acc_rgb, acc_w, acc_cov
+
     def finish(self):
         if self.timed:
             self.ctx.finish()
@@ -435,8 +455,11 @@ class _Replay:
         peak = 0
         timing = {"request": 0.0, "search": 0.0, "shade": 0.0, "aggregate": 0.0}
         searched = tiles_total = 0
+        steps_done = 0
         for step in ex.traversal(plan, n_steps):
             i = step.index
+            steps_done = i + 1
+            self.radius = int(self.radii[i])
             t0 = self.finish()
             self.request(i)
             t1 = self.finish()
@@ -446,6 +469,8 @@ class _Replay:
                 cur = pool.pop() if pool else self._new_set()
                 active = (ex.active_tiles(plan, self.clusters, i) if self.o.skip_tiles and self.o.search != "splat"
                           else all_tiles)
+                if self.stop is not None and self.o.search != "splat":
+                    active = (active.astype(bool) & ~self.stop.converged).astype(np.uint8)  # converged tiles stop
                 self.search(states[step.parent], cur, active)
                 searched += int(active.sum())
                 tiles_total += active.size
@@ -471,13 +496,12 @@ class _Replay:
             elif i > 0:
                 pool.append(cur)
             peak = max(peak, len(states))
-        acc_rgb = np.zeros((n_o, self.h, self.w, 3), np.float64)
-        acc_w = np.zeros((n_o, self.h, self.w, n_c), np.float64)
-        acc_cov = np.zeros((n_o, self.h, self.w), np.float64)
-        for o, (t_rgb, t_w) in enumerate(self.acc):
-            rgbc = np.frombuffer(t_rgb.read(), np.float32).reshape(self.h, self.w, 4)
-            acc_rgb[o], acc_cov[o] = rgbc[..., :3], rgbc[..., 3]
-            acc_w[o] = np.frombuffer(t_w.read(), np.float32).reshape(self.h, self.w, 4)[..., :n_c]
+            if i in self.ends and self.stop.end_level(self.ends[i], *self.read_accumulators()):
+                break  # every tile has converged
+        acc_rgb, acc_w, acc_cov = self.read_accumulators()
+        if self.stop is not None:
+            self.stop.apply(acc_rgb, acc_w, acc_cov)
+        n_steps = steps_done
         images = ex.finalize(acc_rgb, acc_w, total, self.o.premultiplied, acc_cov=acc_cov)
         n_warp = max(n_steps - 1, 0)
         info = {
@@ -490,6 +514,8 @@ class _Replay:
             "tile_searched_fraction": searched / tiles_total if tiles_total else 1.0,
             "nnf_sets_peak": peak + 1, "max_stack_depth": plan.max_stack_depth,
             "sorted_layers": self.scene.sorted, "pilot_chunks": self.n_chunks, "timed_with_finish": self.timed,
+            "samples_warped": searched / max(all_tiles.size, 1), "levels": plan.n_levels,
+            **(self.stop.stats() if self.stop is not None else {}),
         }
         return images, info
 

@@ -14,6 +14,13 @@ Stages, each timed (``Plan.planning_seconds``):
 6. ``aggregation``: the matrix A of the requested outputs (:mod:`planner.aggregation`);
    connection samples (inserted by connection sampling) carry no weight.
 
+7. with ``tolerance > 0`` (issue 12), ``levels``: the grid is ordered as nested levels, coarse
+   first, each level's edges at most ``p_l = p 2^(L-1-l)`` pixels (:mod:`planner.levels`); the
+   cluster update patterns are those of the finest p at every level. ``p`` is then the finest step the
+   refinement may reach; the plan carries ``tolerance``, and the executors estimate the error of
+   every tile from consecutive levels and stop refining where it is below it
+   (:class:`gpu.executor.StopRule`). ``tolerance = 0`` is today's fixed plan, byte for byte.
+
 ``--max-samples`` bounds the samples actually warped, connection samples included (measured:
 connection sampling adds 0.65-0.9 samples per grid sample on CMJ grids, see
 :func:`planner.tree.build_traversal`).
@@ -29,8 +36,8 @@ import time
 import numpy as np
 
 from flowschema.flow import FlowModel
-from flowschema.plan import Plan
-from planner import aggregation, bounds, sampling, tiles, tree
+from flowschema.plan import DEFAULT_TOLERANCE, Plan  # noqa: F401  (DEFAULT_TOLERANCE: the commands')
+from planner import aggregation, bounds, levels, sampling, tiles, tree
 from usd_plugin.errors import MinwarpError
 
 #: default largest number of samples a plan may have (--max-samples)
@@ -131,10 +138,13 @@ def make_plan(
     shutter: str = "box",
     farthest_first: bool = True,
     warn=None,
+    tolerance: float = 0.0,
 ) -> Plan:
     """The plan of ``flow`` (see the module docstring). ``farthest_first`` orders children for
-    progressive previews (the first part of the traversal already covers the domain)."""
+    progressive previews (the first part of the traversal already covers the domain);
+    ``tolerance`` > 0 orders the samples as nested levels (step 7)."""
     max_samples = check_plan_settings(p, tile, clusters, max_samples)
+    tolerance = check_tolerance(tolerance)
     domain = flow.domain
     specs = aggregation.parse_outputs(outputs, domain)
     seconds: dict[str, float] = {}
@@ -144,9 +154,19 @@ def make_plan(
     b, p_used = fit_budget(bnd.b, p, domain, max_samples, raise_p, warn)
     seconds["budget"], t = time.perf_counter() - t, time.perf_counter()
     for _attempt in range(8):  # connection sampling adds samples the grid estimate cannot see
-        grid = sampling.sample_grid(b, domain, seed)
-        seconds["sampling"], t = time.perf_counter() - t, time.perf_counter()
-        trav = tree.build_traversal(grid, b, seed, farthest_first)
+        step_level = None
+        if tolerance > 0.0:
+            grid, cells = sampling.sample_grid(b, domain, seed, cells=True)
+            is_view = [n in sampling.VIEW_DIMENSIONS for n in domain.names]
+            n_levels = levels.level_count(sampling.grid_cells(b, domain), is_view)
+        if tolerance > 0.0 and n_levels > 1:
+            grid_level = levels.assign_levels(cells, is_view, n_levels, seed)
+            seconds["sampling"], t = time.perf_counter() - t, time.perf_counter()
+            trav, step_level = levels.level_traversal(grid, grid_level, b, seed, farthest_first)
+        else:
+            grid = sampling.sample_grid(b, domain, seed)
+            seconds["sampling"], t = time.perf_counter() - t, time.perf_counter()
+            trav = tree.build_traversal(grid, b, seed, farthest_first)
         seconds.update(trav.seconds)
         t = time.perf_counter()
         n_s = len(trav.samples)
@@ -169,7 +189,10 @@ def make_plan(
     aabbs = tiles.flow_aabbs(flow, tile)
     b_tilde = tiles.inverse_tile_bounds(aabbs, tile_b, tile)
     tile_clusters, cluster_bounds = tiles.cluster_tiles(b_tilde, clusters, seed)
+    # the update patterns keep the finest p at every level: a tile that moved p pixels since its
+    # last update shows a new image (levels only lengthen the edges, not what a tile may skip)
     updates, _ = tiles.cluster_updates(trav.samples, trav.parent, cluster_bounds)
+    level_p = None if step_level is None else _level_p(step_level, p_used)
     seconds["tiling"], t = time.perf_counter() - t, time.perf_counter()
     weighted = trav.grid_index >= 0  # connection samples carry no weight
     agg = aggregation.aggregation_matrix(trav.samples, domain, specs, shutter=shutter, weight_mask=weighted)
@@ -190,7 +213,23 @@ def make_plan(
         outputs=specs,
         seed=int(seed),
         planning_seconds=seconds,
+        tolerance=float(tolerance),
+        sample_level=step_level,
+        level_p=level_p,
     )
+
+
+def check_tolerance(tolerance) -> float:
+    """``--tolerance`` as a float >= 0 (0: the fixed plan), else a one-line MinwarpError."""
+    if not (isinstance(tolerance, (int, float)) and math.isfinite(tolerance) and tolerance >= 0.0):
+        raise MinwarpError(f"--tolerance {tolerance}: must be a finite number >= 0 (0: the fixed plan)")
+    return float(tolerance)
+
+
+def _level_p(step_level: np.ndarray, p: float) -> np.ndarray:
+    """(L,) float64 largest pixel motion per edge of each level: ``p 2^(L-1-l)``."""
+    n_levels = int(step_level.max(initial=0)) + 1
+    return float(p) * 2.0 ** (n_levels - 1 - np.arange(n_levels, dtype=np.float64))
 
 
 def _warn(message: str) -> None:

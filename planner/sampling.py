@@ -86,8 +86,12 @@ def sample_groups(domain: SampleDomain) -> tuple[tuple[int, ...], ...]:
     return tuple(groups)
 
 
-def sample_grid(b: np.ndarray, domain: SampleDomain, seed: int = 0, root: bool = True) -> np.ndarray:
+def sample_grid(b: np.ndarray, domain: SampleDomain, seed: int = 0, root: bool = True, cells: bool = False):
     """(n_s, n_d) float64 samples in domain coordinates, one per grid cell (see module docstring).
+
+    With ``cells``, also the (n_s, n_d) int64 grid cell of every row (``t`` for a view grid line;
+    the root's row holds the cell it replaced, or -1 everywhere when it was added): what
+    :mod:`planner.levels` nests the levels by.
 
     Row 0 is the root ``s = 0`` (exactly) when ``root``; with ``root=False`` the raw CMJ grid is
     returned (lens-disk clipping still applied), for tests of the stratification.
@@ -95,14 +99,14 @@ def sample_grid(b: np.ndarray, domain: SampleDomain, seed: int = 0, root: bool =
     where ``positions_d`` is ``cells_d`` (``cells_d + 1`` for view dimensions).
     """
     if domain.n_d == 0:  # nothing to sample: the root alone
-        return np.zeros((1, 0))
-    cells = grid_cells(b, domain)
+        return (np.zeros((1, 0)), np.zeros((1, 0), np.int64)) if cells else np.zeros((1, 0))
+    n_cells = grid_cells(b, domain)
     lo = np.asarray(domain.lo, np.float64)
     hi = np.asarray(domain.hi, np.float64)
     if root and not np.all((lo <= 0.0) & (hi >= 0.0)):
         raise ValueError(f"the root s = 0 is outside the domain box lo={tuple(lo)} hi={tuple(hi)}")
     is_view = np.array([n in VIEW_DIMENSIONS for n in domain.names], bool)
-    counts = tuple(c + 1 if v else c for c, v in zip(cells, is_view))
+    counts = tuple(c + 1 if v else c for c, v in zip(n_cells, is_view))
     n_grid = int(np.prod(counts, dtype=np.float64))
     if n_grid > MAX_GRID_SAMPLES:
         raise ValueError(f"{n_grid} grid samples (cells per dimension {counts}) exceed {MAX_GRID_SAMPLES}")
@@ -121,7 +125,7 @@ def sample_grid(b: np.ndarray, domain: SampleDomain, seed: int = 0, root: bool =
 
     samples = np.empty(index.shape)
     for d in range(len(counts)):
-        c = cells[d]
+        c = n_cells[d]
         if is_view[d]:  # exact grid lines: t = 0 -> lo, t = c -> hi, and lo = -hi, t = c/2 -> 0
             t = index[:, d].astype(np.float64)
             samples[:, d] = ((c - t) * lo[d] + t * hi[d]) / c
@@ -134,11 +138,15 @@ def sample_grid(b: np.ndarray, domain: SampleDomain, seed: int = 0, root: bool =
         u, v = (samples[:, domain.index(n)] for n in LENS_PAIR)
         keep = u * u + v * v <= 1.0
     if not root:
-        return samples[keep]
-    root_flat = _root_cell(lo, hi, cells, counts, is_view)
+        return (samples[keep], index[keep]) if cells else samples[keep]
+    root_flat = _root_cell(lo, hi, n_cells, counts, is_view)
     if root_flat is not None:
         keep[root_flat] = False
-    return np.concatenate([np.zeros((1, len(counts))), samples[keep]], axis=0)
+    out = np.concatenate([np.zeros((1, len(counts))), samples[keep]], axis=0)
+    if not cells:
+        return out
+    root_index = index[root_flat] if root_flat is not None else np.full(len(counts), -1, np.int64)
+    return out, np.concatenate([root_index[None], index[keep]], axis=0)
 
 
 # --- CMJ (Kensler 2013) --------------------------------------------------------------------------

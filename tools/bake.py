@@ -62,6 +62,7 @@ class BakeSettings:
     raise_p: bool = False
     baseline: float | None = None
     precision: str = "half"
+    tolerance: float = 0.0
     extra: dict = field(default_factory=dict)
 
 
@@ -123,6 +124,7 @@ def bake(scene_path, out_path, settings: BakeSettings, log=print) -> dict[str, f
         model, p=s.p, tile=s.tile, clusters=s.clusters, outputs=s.outputs,
         max_samples=max_samples,
         raise_p=s.raise_p, seed=s.seed, shutter=s.shutter, warn=lambda m: log(f"minwarp: warning: {m}"),
+        tolerance=s.tolerance,
     )
     seconds["planning"], t = time.perf_counter() - t, time.perf_counter()
     usd_io.write_plan(out_path, ldi, model, plan, scene_path, precision=s.precision)
@@ -167,7 +169,7 @@ def slow_replay_warning(predicted: float, plan, executor: str, res: tuple[int, i
             f"or --progressive")
 
 
-def make_executor(backend: str, on_sample=None):
+def make_executor(backend: str, on_sample=None, tolerance: float | None = None):
     """An executor for ``backend`` ('auto': GL on a hardware GPU, else the CPU executor).
     ``on_sample(state)``: the CPU executor's per-step callback (progress); GL gets none (it would
     read every step back)."""
@@ -185,16 +187,18 @@ def make_executor(backend: str, on_sample=None):
         if ctx is not None and (backend == "gl" or not is_software(ctx)):
             from gpu.runtime import GlExecutor
 
-            return GlExecutor(ctx, premultiplied=True)
+            return GlExecutor(ctx, premultiplied=True, tolerance=tolerance)
         if ctx is not None:
             ctx.release()
     from gpu.cpu import CpuExecutor
 
-    return CpuExecutor(premultiplied=True, on_sample=on_sample)
+    return CpuExecutor(premultiplied=True, on_sample=on_sample, tolerance=tolerance)
 
 
-def replay(plan_path, out_path, backend: str = "auto", progressive: float = 1.0, log=print):
-    """Plan file → output images at ``out_path``; returns (seconds per stage, stats, files)."""
+def replay(plan_path, out_path, backend: str = "auto", progressive: float = 1.0, log=print,
+           tolerance: float | None = None):
+    """Plan file → output images at ``out_path``; returns (seconds per stage, stats, files).
+    ``tolerance``: the stop rule's target on a plan with nested levels (None: the plan's)."""
     from flowschema import usd_io
     from gpu.executor import n_progressive_steps
     from gpu.outputs import crop_guard_band, write_outputs
@@ -208,7 +212,11 @@ def replay(plan_path, out_path, backend: str = "auto", progressive: float = 1.0,
     seconds["read"], t = time.perf_counter() - t, time.perf_counter()
     steps = n_progressive_steps(plan.n_samples, progressive)
     progress = Progress("replay", steps, log, unit="samples")
-    executor = make_executor(backend, on_sample=lambda state: progress.update(progress.done + 1))
+    if tolerance is not None:
+        from planner.plan import check_tolerance
+
+        tolerance = check_tolerance(tolerance)
+    executor = make_executor(backend, on_sample=lambda state: progress.update(progress.done + 1), tolerance=tolerance)
     predicted = predict_replay_seconds(plan, flow.n_layers, ldi.height, ldi.width, executor.name, progressive)
     warning = slow_replay_warning(predicted, plan, executor.name, (ldi.width, ldi.height))
     if warning:
@@ -232,6 +240,7 @@ def replay(plan_path, out_path, backend: str = "auto", progressive: float = 1.0,
     files = write_outputs(out_path, images, plan.outputs, premultiplied=True, metadata={
         "minwarp:plan": str(plan_path), "minwarp:backend": executor.name, "minwarp:samples": plan.n_samples,
         "minwarp:progressive": progressive, "minwarp:guard_band": ldi.guard_band,
+        **_estimate_metadata(stats),
     })
     seconds["write"] = time.perf_counter() - t
     per = 1000.0 * seconds["replay"] / max(1, stats.get("steps", plan.n_samples))
@@ -242,6 +251,17 @@ def replay(plan_path, out_path, backend: str = "auto", progressive: float = 1.0,
         + " | wrote " + ", ".join(str(f) for f in files)
     )
     return seconds, stats, files
+
+
+def _estimate_metadata(stats: dict) -> dict:
+    """EXR header values of the stop rule (issue 12): the tolerance, the estimated error (mean
+    relative error, :func:`gpu.executor.relative_error`; 'n/a' for a plan without levels), the
+    samples warped (full-frame equivalents: tiles searched / tiles) and the steps replayed."""
+    est = stats.get("estimated_error")
+    return {"minwarp:tolerance": float(stats.get("tolerance", 0.0)),
+            "minwarp:estimatedError": f"{est:.6g}" if est is not None and np.isfinite(est) else "n/a",
+            "minwarp:samplesWarped": f"{stats.get('samples_warped', 0.0):.6g}",
+            "minwarp:stepsReplayed": int(stats.get("steps", 0))}
 
 
 def default_baseline(camera) -> float:

@@ -213,6 +213,7 @@ def cmd_plan(args) -> int:
     plan = make_plan(
         flow, p=args.p, tile=args.tile, clusters=args.clusters, outputs=args.outputs,
         max_samples=max_samples, raise_p=args.raise_p, seed=args.seed, shutter=args.shutter,
+        tolerance=args.tolerance,
     )
     t2 = time.perf_counter()
     usd_io.write_plan(out, ldi, flow, plan, meta["scene_path"], precision=meta["precision"])
@@ -236,6 +237,7 @@ def _bake_settings(args):
         pilots=args.pilots, layers=args.layers, fstop=args.fstop, focus_distance=args.focus_distance,
         shading=args.shading, seed=args.seed, tile=args.tile, clusters=args.clusters, shutter=args.shutter,
         max_samples=args.max_samples, raise_p=args.raise_p, baseline=args.baseline, precision=args.precision,
+        tolerance=args.tolerance,
     )
 
 
@@ -257,7 +259,7 @@ def cmd_replay(args) -> int:
 
     out = _output_path(args.output, (".exr",))
     probe_layer(args.plan)
-    replay(args.plan, out, args.backend, args.progressive, log=_log)
+    replay(args.plan, out, args.backend, args.progressive, log=_log, tolerance=args.replay_tolerance)
     return 0
 
 
@@ -270,7 +272,7 @@ def cmd_render(args) -> int:
     plan_path = out.with_name(out.stem.replace("####", "") .rstrip(".") + ".plan.usdc")
     t = time.perf_counter()
     bake(args.scene, plan_path, _bake_settings(args), log=_log)
-    replay(plan_path, out, args.backend, args.progressive, log=_log)
+    replay(plan_path, out, args.backend, args.progressive, log=_log)  # the plan's tolerance
     _log(f"render: {out} in {time.perf_counter() - t:.2f} s")
     return 0
 
@@ -403,6 +405,7 @@ def _parser() -> argparse.ArgumentParser:
     plan.add_argument("--max-samples", type=int, default=None, help="sample budget, >= 1 (default 200000)")
     plan.add_argument("--raise-p", action="store_true", help="raise --p to fit --max-samples instead of failing")
     plan.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    _tolerance_arg(plan)
     plan.add_argument("-o", "--output", type=Path, required=True, metavar="PATH", help="plan layer (.usdc)")
     plan.set_defaults(func=cmd_plan)
 
@@ -413,6 +416,8 @@ def _parser() -> argparse.ArgumentParser:
 
     replay = sub.add_parser("replay", help="execute a plan file and write its outputs")
     replay.add_argument("plan", type=Path, metavar="PLAN", help="plan layer written by minwarp plan / bake")
+    replay.add_argument("--tolerance", dest="replay_tolerance", type=float, default=None,
+                        help="stop rule target on a plan with levels (default: the plan's; 0: every level)")
     _replay_args(replay)
     replay.add_argument("-o", "--output", type=Path, required=True, metavar="PATH", help="output image (.exr)")
     replay.set_defaults(func=cmd_replay)
@@ -462,6 +467,15 @@ def _bake_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--raise-p", action="store_true", help="raise --p to fit --max-samples instead of failing")
     p.add_argument("--baseline", type=float, default=None, help="view baseline in scene units (default focusDistance / 30)")
     p.add_argument("--precision", choices=("half", "float"), default="half", help="EXR type of the flow data")
+    _tolerance_arg(p)
+
+
+def _tolerance_arg(p: argparse.ArgumentParser) -> None:
+    from flowschema.plan import DEFAULT_TOLERANCE
+
+    p.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCE,
+                   help="estimated mean relative RGB error to stop refining at (nested levels, --p the finest "
+                        f"step; 0: the fixed plan; default {DEFAULT_TOLERANCE:g})")
 
 
 def _replay_args(p: argparse.ArgumentParser) -> None:
