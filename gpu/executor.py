@@ -465,7 +465,8 @@ class StopRule:
         return {"tolerance": self.tolerance, "estimated_error": self.estimated_error,
                 "levels_replayed": self.levels_done,
                 "converged_fraction": float(self.converged.mean()) if self.converged.size else 1.0,
-                "tiles_final_level": [int(np.count_nonzero(self.tile_level == lv)) for lv in range(self.levels_done)]}
+                "tiles_final_level": [int(np.count_nonzero(self.tile_level == lv)) for lv in range(self.levels_done)],
+                "tile_level": self.tile_level.tolist()}
 
 
 def make_stop_rule(plan: Plan, tolerance: float | None, grid: tuple[int, int], tile: int, h: int, w: int):
