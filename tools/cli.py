@@ -470,9 +470,12 @@ def _bake_args(p: argparse.ArgumentParser) -> None:
     _tolerance_arg(p)
 
 
-def _tolerance_arg(p: argparse.ArgumentParser) -> None:
-    from flowschema.plan import DEFAULT_TOLERANCE
+#: ``--tolerance`` default, :data:`flowschema.plan.DEFAULT_TOLERANCE` (repeated here: ``--help``
+#: imports no USD; tests/tools/test_tolerance_cli.py checks they agree)
+DEFAULT_TOLERANCE = 0.02
 
+
+def _tolerance_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCE,
                    help="estimated mean relative RGB error to stop refining at (nested levels, --p the finest "
                         f"step; 0: the fixed plan; default {DEFAULT_TOLERANCE:g})")

@@ -5,9 +5,10 @@ Writes ``DIR/bench.json`` (or ``--json PATH``): ``device``, ``config``, ``table1
 :data:`tools.bench.suite.METHODS`, ``factor`` = time / minwarp's time on the scene), ``table2``
 (seconds per stage), ``per_sample`` (ms per sample by pass, the warp beside the optimum pass,
 tiles skipped), ``targets`` (the issue's claims, each measured and passed or missed),
-``sweeps``, ``stress`` and ``scale`` (:mod:`tools.bench.scale`: ms per megapixel-sample beside the memory
-floor, warp / optimum, peak memory, compile cold / warm; full bench only unless
-MINWARP_BENCH_SCALE=1); ``DIR/bench.md`` (the same as Markdown tables) and ``DIR/pareto.png``
+``sweeps``, ``stress``, ``tolerance`` (:mod:`tools.bench.tolerance`: the tolerance sweep of
+nested levels against the fixed plan, full bench only) and ``scale`` (:mod:`tools.bench.scale`:
+ms per megapixel-sample beside the memory floor, warp / optimum, peak memory, compile cold /
+warm; full bench only unless MINWARP_BENCH_SCALE=1); ``DIR/bench.md`` (the same as Markdown tables) and ``DIR/pareto.png``
 (time against 1 - SSIM over p, K, tile size and sample count). Files are written atomically.
 """
 
@@ -22,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tools.bench import scale, stress, suite, sweeps
+from tools.bench import scale, stress, suite, sweeps, tolerance
 
 
 def _atomic_text(path: Path, text: str) -> None:
@@ -193,6 +194,8 @@ def markdown(result: dict) -> str:
         lines += ["", "Bad input through `minwarp`:", ""]
         for b in s["bad_input"]:
             lines.append(f"- {b['case']}: exit {b['exit_code']}, output written: {b['output_written']}: `{b['message']}`")
+    if result.get("tolerance"):
+        lines += tolerance.markdown_lines(result["tolerance"])
     if result.get("scale"):
         lines += scale.markdown_lines(result["scale"])
     for run_notes in result["notes"]:
@@ -269,6 +272,10 @@ def run(quick: bool, out: Path, json_path: Path | None = None, log=print) -> dic
         "stress": stress_out,
         "notes": [n for r in runs for n in r.notes],
     }
+    if not quick:  # the tolerance sweep of issue 12 (tools.bench.tolerance; alone: python -m tools.bench.tolerance)
+        result["tolerance"] = tolerance.run(128, out, cfg.ref_spp, log=log)
+    else:
+        result["notes"].append("tolerance section left out of --quick (python -m tools.bench.tolerance runs it)")
     if scale.enabled(quick):
         result["scale"] = scale.run(quick, out, log)
     else:

@@ -57,10 +57,17 @@ def run_shot(name: str, res: int, out: Path, ref_spp: int, tolerances=TOLERANCES
     ref = render_reference(shot, shot.camera, shot.frame, res, res, ref_spp, effects, "lit", seed=1).rgba
     premult = lambda a: a[..., :3]  # noqa: E731  (the executors' premultiplied RGB)
     rows = []
+
+    def logged(r):
+        log(f"bench: tolerance {name} {r['plan']} T={r['tolerance']:g}: {r['samples_warped']:.1f} samples warped, "
+            f"{r['steps']} steps, {r['replay_s']:.2f} s, est {r['estimated_error']}, measured {r['measured_error']:.4f}, "
+            f"vs finest {r['error_vs_finest']}, SSIM {r['ssim']:.3f}, PSNR {r['psnr']:.2f}")
+        rows.append(r)
+
     fixed = make_plan(model, p=1.0, tolerance=0.0)
     img, st, sec = _replay(ldi, model, fixed, None)
     ssim, psnr = ssim_psnr(img, ref)
-    rows.append({"plan": "fixed", "tolerance": 0.0, "n_samples": fixed.n_samples, "steps": st["steps"],
+    logged({"plan": "fixed", "tolerance": 0.0, "n_samples": fixed.n_samples, "steps": st["steps"],
                  "samples_warped": st["samples_warped"], "replay_s": sec, "estimated_error": None,
                  "measured_error": float(relative_error(premult(img), premult(ref)).mean()),
                  "error_vs_finest": None, "ssim": ssim, "psnr": psnr})
@@ -72,17 +79,13 @@ def run_shot(name: str, res: int, out: Path, ref_spp: int, tolerances=TOLERANCES
             finest = img
         ssim, psnr = ssim_psnr(img, ref)
         est = st.get("estimated_error")
-        rows.append({"plan": "levels", "tolerance": tol, "n_samples": levels.n_samples, "steps": st["steps"],
+        logged({"plan": "levels", "tolerance": tol, "n_samples": levels.n_samples, "steps": st["steps"],
                      "samples_warped": st["samples_warped"], "replay_s": sec,
                      "estimated_error": None if est is None or not math.isfinite(est) else est,
                      "measured_error": float(relative_error(premult(img), premult(ref)).mean()),
                      "error_vs_finest": float(relative_error(premult(img), premult(finest)).mean()),
                      "ssim": ssim, "psnr": psnr, "levels": levels.n_levels,
                      "levels_replayed": st.get("levels_replayed"), "converged_fraction": st.get("converged_fraction")})
-    for r in rows:
-        log(f"bench: tolerance {name} {r['plan']} T={r['tolerance']:g}: {r['samples_warped']:.1f} samples warped, "
-            f"{r['replay_s']:.2f} s, est {r['estimated_error']}, measured {r['measured_error']:.4f}, "
-            f"SSIM {r['ssim']:.3f}")
     return {"shot": name, "res": res, "domain": list(model.domain.names), "level_summary": levels.level_summary(),
             "rows": rows}
 
