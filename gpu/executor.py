@@ -365,11 +365,14 @@ def relative_error(test: np.ndarray, ref: np.ndarray, eps: float = RELATIVE_ERRO
 
 def estimate_gain(n_dims: int) -> float:
     """Factor from the difference of two consecutive nested levels to the estimated error of the
-    finer one. Level l has ``2^n`` times the samples of level l-1 (n coarsened dimensions); a
-    stratified estimate of an integrand with edges converges as ``N^-(1/2 + 1/(2n))``, so the
-    error shrinks by ``r = 2^-((n+1)/2)`` per level, and ``|I_l - I_(l-1)|`` ~
-    ``e_l sqrt(1 + 1/r^2)`` for errors of independent sign: ``e_l = r / sqrt(1 + r^2) |I_l - I_(l-1)|``."""
-    r = 2.0 ** (-(max(int(n_dims), 1) + 1) / 2.0)
+    finer one. Level l has ``2^n`` times the samples of level l-1 (n coarsened dimensions); at
+    the Monte Carlo rate ``N^-1/2`` the error shrinks by ``r = 2^(-n/2)`` per level, and for errors
+    of independent sign ``|I_l - I_(l-1)| ~ e_l sqrt(1 + 1/r^2)``, so
+    ``e_l = r / sqrt(1 + r^2) |I_l - I_(l-1)|``. (A stratified grid converges faster, which
+    would give a smaller r; measured on Space Station 128², time + lens, the smaller r of the
+    stratified rate ``N^-(1/2 + 1/(2n))`` under-estimated the error of stopping early by 2-2.3x,
+    this one by 1.4-1.7x: see ``tools.bench.tolerance``.)"""
+    r = 2.0 ** (-max(int(n_dims), 1) / 2.0)
     return r / math.sqrt(1.0 + r * r)
 
 

@@ -246,7 +246,11 @@ def replay(plan_path, out_path, backend: str = "auto", progressive: float = 1.0,
     per = 1000.0 * seconds["replay"] / max(1, stats.get("steps", plan.n_samples))
     log(
         f"replay: {executor.name}, {stats.get('steps', plan.n_samples)} samples, {per:.1f} ms/sample, "
-        f"{100 * (1 - stats.get('tile_searched_fraction', 1.0)):.0f} % tile updates skipped | "
+        f"{100 * (1 - stats.get('tile_searched_fraction', 1.0)):.0f} % tile updates skipped"
+        + (f", estimated error {stats['estimated_error']:.4g} (tolerance {stats['tolerance']:g}, "
+           f"{stats['samples_warped']:.1f} samples warped, {100 * stats['converged_fraction']:.0f} % tiles converged)"
+           if np.isfinite(stats.get("estimated_error", float("nan"))) else "")
+        + " | "
         + ", ".join(f"{k} {v:.2f} s" for k, v in seconds.items())
         + " | wrote " + ", ".join(str(f) for f in files)
     )

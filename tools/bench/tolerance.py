@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 #: tolerances swept (estimated mean relative error); 0 = every level
-TOLERANCES = (0.0, 0.005, 0.01, 0.02, 0.04)
+TOLERANCES = (0.0, 0.02, 0.04, 0.08)
 SHOTS = ("bouncing_cubes", "dancing_dummies", "garden", "space_station", "vehicle")
 
 
