@@ -607,7 +607,7 @@ class CpuExecutor:
         n_ty, n_tx = clusters.shape
         radii = ex.step_radii(plan, n_steps)  # per step: its level's p (gpu.executor)
         mode = SEARCH_MODES.index(self.search)
-        stop = ex.make_stop_rule(plan, self.tolerance, clusters.shape, tile, h, w)
+        stop = ex.make_stop_rule(plan, self.tolerance, clusters.shape, tile, h, w, ldi.guard_band)
         ends = ex.level_ends(plan, n_steps) if stop is not None else {}
         every_tile = np.arange(n_ty * n_tx, dtype=np.int32)
         coeffs = flow.basis().coefficients(plan.samples[:n_steps]) if flow.n_pilots else np.zeros((n_steps, 0))

@@ -400,8 +400,10 @@ class StopRule:
     :func:`finalize`; :attr:`pixel_estimate` (H, W) float64 is the estimated error of what each
     pixel shows (NaN before level 1 ends)."""
 
-    def __init__(self, tolerance: float, grid: tuple[int, int], tile: int, h: int, w: int, n_dims: int):
+    def __init__(self, tolerance: float, grid: tuple[int, int], tile: int, h: int, w: int, n_dims: int,
+                 guard: int = 0):
         self.tolerance = float(tolerance)
+        self.guard = int(guard)
         self.tile, self.h, self.w = int(tile), int(h), int(w)
         self.converged = np.zeros(grid, bool)
         self.tile_estimate = np.full(grid, np.nan)
@@ -459,8 +461,10 @@ class StopRule:
 
     @property
     def estimated_error(self) -> float:
-        """Mean over pixels of :attr:`pixel_estimate` (NaN before level 1 ends)."""
-        e = self.pixel_estimate
+        """Mean over the output frame's pixels (inside the LDI's guard band) of
+        :attr:`pixel_estimate`; NaN before level 1 ends."""
+        g = self.guard if 2 * self.guard < min(self.h, self.w) else 0
+        e = self.pixel_estimate[g: self.h - g, g: self.w - g]
         return float(np.mean(e)) if e.size and np.all(np.isfinite(e)) else float("nan")
 
     def stats(self) -> dict:
@@ -472,16 +476,18 @@ class StopRule:
                 "tile_level": self.tile_level.tolist()}
 
 
-def make_stop_rule(plan: Plan, tolerance: float | None, grid: tuple[int, int], tile: int, h: int, w: int):
+def make_stop_rule(plan: Plan, tolerance: float | None, grid: tuple[int, int], tile: int, h: int, w: int,
+                   guard: int = 0):
     """The :class:`StopRule` of a replay, None for a plan without levels. ``tolerance``: None for
-    the plan's; 0 replays every level (the estimate is still made)."""
+    the plan's; 0 replays every level (the estimate is still made); ``guard`` the LDI's guard band
+    (px), left out of the reported estimate."""
     if plan.sample_level is None:
         return None
     tol = float(plan.tolerance if tolerance is None else tolerance)
     if not (math.isfinite(tol) and tol >= 0.0):
         raise MinwarpError(f"--tolerance {tolerance}: must be a finite number >= 0")
     n_dims = sum(1 for name in plan.domain.names if not name.startswith("view"))
-    return StopRule(tol, grid, tile, h, w, n_dims)
+    return StopRule(tol, grid, tile, h, w, n_dims, guard)
 
 
 def n_progressive_steps(n_samples: int, fraction: float) -> int:

@@ -196,7 +196,7 @@ class _Replay:
         self.clusters = clusters
         self.radii = ex.step_radii(plan, n_steps)  # per step: its level's p
         self.radius = int(self.radii[0])
-        self.stop = ex.make_stop_rule(plan, owner.tolerance, clusters.shape, self.tile, h, w)
+        self.stop = ex.make_stop_rule(plan, owner.tolerance, clusters.shape, self.tile, h, w, ldi.guard_band)
         self.ends = ex.level_ends(plan, n_steps) if self.stop is not None else {}
         self.coeffs = (flow.basis().coefficients(plan.samples[:n_steps]) if flow.n_pilots
                        else np.zeros((n_steps, 0)))
