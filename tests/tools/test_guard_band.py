@@ -94,7 +94,9 @@ def test_depth_of_field_has_no_seam_at_the_border(tmp_path):
     band the border is the backdrop's colour, as in the reference."""
     scene = crossing_stage(tmp_path / "dof.usda", start_x=-3.0, end_x=-3.0, fstop=2.0, focus=5.0)
     common = [str(scene), "--res", "32x32", "--shading", "albedo"]
-    assert main(["render", *common, "--backend", "cpu", "-o", str(tmp_path / "r.exr")]) == 0
+    # the fixed plan (--tolerance 0): its border is exact; the default tolerance (2 % relative
+    # error) leaves 0.011 there by design (issue 12)
+    assert main(["render", *common, "--tolerance", "0", "--backend", "cpu", "-o", str(tmp_path / "r.exr")]) == 0
     assert main(["reference", *common, "--spp", "32", "-o", str(tmp_path / "ref.exr")]) == 0
     img, ref = read_rgba(tmp_path / "r.exr"), read_rgba(tmp_path / "ref.exr")
     border = np.ones((32, 32), bool)
