@@ -406,7 +406,6 @@ class StopRule:
         self.guard = int(guard)
         self.tile, self.h, self.w = int(tile), int(h), int(w)
         self.converged = np.zeros(grid, bool)
-        self.tile_estimate = np.full(grid, np.nan)
         self.tile_level = np.full(grid, -1, np.int64)
         self.pixel_estimate = np.full((h, w), np.nan)
         self.gain = estimate_gain(n_dims)
@@ -438,7 +437,6 @@ class StopRule:
             est = pad.reshape(n_ty, t, n_tx, t).sum(axis=(1, 3)) / count.reshape(n_ty, t, n_tx, t).sum(axis=(1, 3))
             open_px = self._pixels(open_tiles)
             self.pixel_estimate[open_px] = d[open_px]
-            self.tile_estimate[open_tiles] = est[open_tiles]
             newly = open_tiles & (est < self.tolerance)
             if newly.any():
                 px = self._pixels(newly)
