@@ -36,7 +36,10 @@ from flowschema.domain import SampleDomain
 
 PLAN_FORMAT_VERSION = 1
 #: default ``--tolerance`` of ``plan``, ``bake`` and ``render`` (estimated mean relative RGB error,
-#: :func:`gpu.executor.relative_error`): chosen from the tolerance sweep of ``minwarp bench``
+#: :func:`gpu.executor.relative_error`), from the tolerance sweep (``tools.bench.tolerance``, the five
+#: example shots at 128², lit, December 2026): at 0.02 SSIM stays within 0.006 of the fixed p = 1
+#: plan on every shot with 2.2x fewer samples warped (geometric mean; 0.76x-6.5x); at 0.04 garden
+#: loses 0.011
 DEFAULT_TOLERANCE = 0.02
 
 

@@ -16,6 +16,13 @@ Per shot (the example shots, lit, at ``res``; alone: ``python -m tools.bench.tol
 mean over shots of fixed-plan samples warped / tolerance samples warped, the largest SSIM drop
 against the fixed plan, and the ratio estimate / measured per shot (the targets: >= 3x, <= 0.01,
 within 2x).
+
+Measured (December 2026, 2 cores shared, 128², 32 spp reference): at T = 0.02 samples warped
+fixed / levels: space station 59.4 / 25.4, vehicle 344 / 53.1, garden 48.6 / 37.5, dancing
+dummies 2.9 / 3.8, bouncing cubes 806 / 251 (geometric mean 2.2x); SSIM drop at most 0.006
+(garden). The estimate is of the sampling error only: 0.33-0.8x the error of stopping early
+(``error_vs_finest``), 5-15x below the error against the reference, which the LDI, the flow
+model and the shading dominate.
 """
 
 from __future__ import annotations
