@@ -6,9 +6,10 @@ Writes ``DIR/bench.json`` (or ``--json PATH``): ``device``, ``config``, ``table1
 (seconds per stage), ``per_sample`` (ms per sample by pass, the warp beside the optimum pass,
 tiles skipped), ``targets`` (the issue's claims, each measured and passed or missed),
 ``sweeps``, ``stress``, ``table3_gi`` (:mod:`tools.bench.gi`: Table 3 with ``--shading gi``, the
-crossover and the 5x5 light-field line) and ``scale`` (:mod:`tools.bench.scale`: ms per megapixel-sample beside the memory
-floor, warp / optimum, peak memory, compile cold / warm; full bench only unless
-MINWARP_BENCH_SCALE=1); ``DIR/bench.md`` (the same as Markdown tables) and ``DIR/pareto.png``
+crossover and the 5x5 light-field line), ``tolerance`` (:mod:`tools.bench.tolerance`: the tolerance
+sweep of nested levels against the fixed plan, full bench only) and ``scale``
+(:mod:`tools.bench.scale`: ms per megapixel-sample beside the memory floor, warp / optimum, peak
+memory, compile cold / warm; full bench only unless MINWARP_BENCH_SCALE=1); ``DIR/bench.md`` (the same as Markdown tables) and ``DIR/pareto.png``
 (time against 1 - SSIM over p, K, tile size and sample count). Files are written atomically.
 """
 
@@ -23,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tools.bench import gi, scale, stress, suite, sweeps
+from tools.bench import gi, scale, stress, suite, sweeps, tolerance
 
 
 def _atomic_text(path: Path, text: str) -> None:
@@ -196,6 +197,8 @@ def markdown(result: dict) -> str:
             lines.append(f"- {b['case']}: exit {b['exit_code']}, output written: {b['output_written']}: `{b['message']}`")
     if result.get("table3_gi"):
         lines += ["", *gi.markdown(result["table3_gi"])]
+    if result.get("tolerance"):
+        lines += tolerance.markdown_lines(result["tolerance"])
     if result.get("scale"):
         lines += scale.markdown_lines(result["scale"])
     for run_notes in result["notes"]:
@@ -273,6 +276,10 @@ def run(quick: bool, out: Path, json_path: Path | None = None, log=print) -> dic
         "notes": [n for r in runs for n in r.notes],
     }
     result["table3_gi"] = gi.run([(r.name, r.context["path"], r.res) for r in runs], cfg.ref_spp, log=log)
+    if not quick:  # the tolerance sweep of issue 12 (tools.bench.tolerance; alone: python -m tools.bench.tolerance)
+        result["tolerance"] = tolerance.run(128, out, cfg.ref_spp, log=log)
+    else:
+        result["notes"].append("tolerance section left out of --quick (python -m tools.bench.tolerance runs it)")
     if scale.enabled(quick):
         result["scale"] = scale.run(quick, out, log)
     else:
