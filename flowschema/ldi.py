@@ -10,7 +10,9 @@ EXR layout (one part per layer, named ``layer0``, ``layer1``, ...; ZIP compresse
 channels                  type     meaning
 ========================  =======  =====================================================
 R, G, B                   FLOAT    radiance, scene-linear Rec.709 (lin_rec709_scene)
-A                         FLOAT    coverage: 1 where the layer has a surface, else 0
+A                         FLOAT    coverage alpha in (0, 1] where the layer has a surface (the
+                                   fraction of the pixel's sub-pixel rays that hit it; 1 for a
+                                   one-ray-per-pixel LDI), else 0
 Z                         FLOAT    camera depth ``-z_camera``, scene units; inf if empty
 P.X, P.Y, P.Z             FLOAT    world position, scene units
 N.X, N.Y, N.Z             FLOAT    outward geometric normal, world space, unit
@@ -64,7 +66,13 @@ class Ldi:
     shading: str = "lit"
     scene_path: str = ""
     extra: dict = field(default_factory=dict)  # JSON-able; "max_layers": the render's layer budget,
-    # "guard_band": pixels rendered beyond the frame on each side (planner.guard)
+    # "guard_band": pixels rendered beyond the frame on each side (planner.guard), "ldi_spp": sub-pixel rays
+    alpha: np.ndarray | None = None  # (L, H, W) float32 sub-pixel coverage in (0, 1] where covered, 0 empty;
+    # None: 1 on every covered texel (planner.ldi_aa)
+
+    def __post_init__(self):
+        if self.alpha is None:
+            self.alpha = self.coverage.astype(np.float32)
 
     @property
     def max_layers(self) -> int:
@@ -137,7 +145,7 @@ class Ldi:
         for i, c in enumerate("RGB"):
             ch[c] = f(self.color[k, ..., i])
             ch[f"albedo.{c}"] = f(self.albedo[k, ..., i])
-        ch["A"] = f(self.coverage[k])
+        ch["A"] = f(np.where(self.coverage[k], self.alpha[k], 0.0))
         ch["Z"] = f(self.depth[k])
         for i, c in enumerate("XYZ"):
             ch[f"P.{c}"] = f(self.position[k, ..., i])
@@ -230,6 +238,12 @@ def _check_finite(ldi: "Ldi", where: str) -> None:
         what = "a covered" if ldi.coverage[k, y, x] else "an empty"
         raise MinwarpError(f"{where}: layer{k} depth Z is {ldi.depth[k, y, x]} at pixel ({x}, {y}) of {what} texel "
                            f"({int(bad_depth.sum())} texels): a covered texel's depth is finite, an empty one's infinite")
+    a = ldi.alpha
+    bad_alpha = ldi.coverage & ~((a > 0.0) & (a <= 1.0))
+    if bad_alpha.any():
+        k, y, x = np.argwhere(bad_alpha)[0]
+        raise MinwarpError(f"{where}: layer{k} coverage A is {a[k, y, x]} at pixel ({x}, {y}) of a covered texel "
+                           f"({int(bad_alpha.sum())} texels): it must lie in (0, 1]")
     for name in ("color", "position", "normal", "albedo", "bary", "irradiance", "visibility"):
         values = getattr(ldi, name)
         covered = ldi.coverage.reshape(ldi.coverage.shape + (1,) * (values.ndim - 3))
@@ -259,6 +273,7 @@ def _layer_arrays(ch: dict[str, np.ndarray], n_lights: int) -> dict[str, np.ndar
         vis[..., li] = ch[f"light{li}.V"]
     return {
         "color": np.stack([ch[c] for c in "RGB"], axis=-1),
+        "alpha": np.where(empty, np.float32(0.0), ch["A"]),
         "depth": ch["Z"],
         "position": np.stack([ch[f"P.{c}"] for c in "XYZ"], axis=-1),
         "normal": np.stack([ch[f"N.{c}"] for c in "XYZ"], axis=-1),

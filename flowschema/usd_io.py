@@ -731,6 +731,7 @@ def info(path) -> dict:
         raise MinwarpError(f"{ldi_file}: guard_band {g!r} does not fit the layer's "
                            f"{out['resolution'][0]}x{out['resolution'][1]} frame")
     out["guard_band"] = g
+    out["ldi_extra"] = {k: extra[k] for k in ("ldi_spp", "layer_choice", "max_layers") if k in extra}
     out["output_resolution"] = [out["resolution"][0] - 2 * g, out["resolution"][1] - 2 * g]
     _check_digest(path, plan, model)
     return out

@@ -31,8 +31,9 @@ Per step i >= 1 (sample ``s_i`` from its parent on the traversal stack):
 
    Acceptance and order are those of :mod:`gpu.executor` (``||x - q||_inf < m(r)``, nearest
    depth wins, then the closest landing); the NNF stays integer.
-3. **Pick and shade**: per x the surface layer that the candidate order prefers (the z-test
-   across layers), then the colour at a sub-pixel source position: with ``q = f(r)`` and the
+3. **Pick and shade**: per x the surface layers in the candidate order (the z-test across
+   layers), composited front to back by their texels' sub-pixel coverage until one is opaque
+   (:func:`_composite`, :mod:`gpu.executor`; the first is the pick), each colour at a sub-pixel source position: with ``q = f(r)`` and the
    Jacobian J at r, the continuous source is ``r + J^-1 (x - q)`` (the local inverse of the
    flow; the offset is clamped to +-1 px and dropped where J is singular) and the fetch is
    bilinear over the 2x2 texels around it, restricted to texels of the same layer that are
@@ -414,65 +415,106 @@ def _fetch_vis(vis, k, li, base, w, w00, w01, w10, w11):
     return v
 
 
-@njit(parallel=True)
-def _shade(flow, jac, nnf, h, w, n_surface, shadow_index, color, albedo, irr, vis, depth, coverage,
-           light_w, lit, subpixel, kappa, ztol, escapes, out_rgb, out_defined, out_covered, out_layer, out_src):
-    """Per pixel: the surface layer the candidate order picks, and its radiance (see module);
-    no candidate: the environment (defined, not covered, black) where the root ray escapes,
-    else undefined. Texels of zero weight are never read (their index may lie outside the image)."""
+@njit(inline="always")
+def _shade_layer(flow, jac, nnf, ii, i_h, w, k, r, cx, cy, shadow_index, color, albedo, irr, vis, depth, coverage,
+                 light_w, lit, subpixel, ztol):
+    """Radiance (3 floats) of sorted layer k's source r at the pixel centre (cx, cy); ``nnf[f, ii]``
+    is the pixel's NNF entry of flow layer f (a frame or a tile slot), ``i_h`` the image height."""
+    h = i_h
     n_l = light_w.shape[0]
-    inv_pi = 1.0 / math.pi
+    base, w0, w1, w2, w3 = _subpixel(flow, jac, k, r, h, w, cx, cy, depth, coverage, k, ztol, subpixel)
+    c0, c1, c2 = _fetch3(color, k, base, w, w0, w1, w2, w3)
+    if lit:
+        inv_pi = 1.0 / math.pi
+        a0, a1, a2 = _fetch3(albedo, k, base, w, w0, w1, w2, w3)
+        for li in range(n_l):
+            e0, e1, e2, v = _fetch_light(irr, vis, k, li, base, w, w0, w1, w2, w3)
+            vp = v
+            sf = shadow_index[k, li]
+            if sf >= 0:
+                r2 = nnf[sf, ii]
+                if r2 >= 0:
+                    sb, s0, s1, s2, s3 = _subpixel(flow, jac, sf, r2, h, w, cx, cy, depth, coverage,
+                                                   k, ztol, subpixel)
+                    vp = _fetch_vis(vis, k, li, sb, w, s0, s1, s2, s3)
+            dv = light_w[li] * vp - v
+            if dv != 0.0:
+                c0 += a0 * inv_pi * e0 * dv
+                c1 += a1 * inv_pi * e1 * dv
+                c2 += a2 * inv_pi * e2 * dv
+    return c0, c1, c2
+
+
+@njit(inline="always")
+def _composite(flow, jac, nnf, ii, h, w, n_surface, cx, cy, shadow_index, color, albedo, irr, vis, depth, coverage,
+               alpha, light_w, lit, subpixel, kappa, ztol):
+    """Pick and shade one pixel (module docstring, step 3): the candidates of the surface layers in
+    the candidate order (key, then layer), composited front to back with alpha = the source texel's
+    sub-pixel coverage until one is opaque. Returns (first layer, its source (-1, -1: none),
+    premultiplied r, g, b, coverage 1 - prod(1 - alpha)). With every alpha 1 this is the front
+    candidate's radiance alone, bit for bit."""
+    first_k = -1
+    first_r = -1
+    prev_key = -_INF
+    prev_k = -1
+    c0 = 0.0
+    c1 = 0.0
+    c2 = 0.0
+    trans = 1.0
+    for _ in range(n_surface):
+        best_key = _INF
+        best_k = -1
+        best = -1
+        for k in range(n_surface):
+            r = nnf[k, ii]
+            if r < 0:
+                continue
+            qz = np.float64(flow[k, r, 2])
+            dx = cx - np.float64(flow[k, r, 0])
+            dy = cy - np.float64(flow[k, r, 1])
+            key = qz + kappa * abs(qz) * math.sqrt(dx * dx + dy * dy)
+            if (key > prev_key or (key == prev_key and k > prev_k)) and key < best_key:
+                best_key = key
+                best_k = k
+                best = r
+        if best < 0:
+            break
+        if first_k < 0:
+            first_k = best_k
+            first_r = best
+        s0, s1, s2 = _shade_layer(flow, jac, nnf, ii, h, w, best_k, best, cx, cy, shadow_index, color, albedo,
+                                  irr, vis, depth, coverage, light_w, lit, subpixel, ztol)
+        a = trans * np.float64(alpha[best_k, best])
+        c0 += a * s0
+        c1 += a * s1
+        c2 += a * s2
+        trans *= 1.0 - np.float64(alpha[best_k, best])
+        if trans <= 0.0:
+            break
+        prev_key = best_key
+        prev_k = best_k
+    return first_k, first_r, c0, c1, c2, 1.0 - trans
+
+
+@njit(parallel=True)
+def _shade(flow, jac, nnf, h, w, n_surface, shadow_index, color, albedo, irr, vis, depth, coverage, alpha,
+           light_w, lit, subpixel, kappa, ztol, escapes, out_rgb, out_defined, out_covered, out_layer, out_src):
+    """Per pixel the surface layers in the candidate order, composited by coverage
+    (:func:`_composite`): premultiplied radiance and coverage (float32); no candidate: the
+    environment (defined, coverage 0, black) where the root ray escapes, else undefined. Texels
+    of zero weight are never read (their index may lie outside the image)."""
     for y in prange(h):
         cy = y + 0.5
         for x in range(w):
             cx = x + 0.5
             i = y * w + x
-            best_key = _INF
-            best_k = -1
-            best = -1
-            for k in range(n_surface):
-                r = nnf[k, i]
-                if r < 0:
-                    continue
-                qz = np.float64(flow[k, r, 2])
-                dx = cx - np.float64(flow[k, r, 0])
-                dy = cy - np.float64(flow[k, r, 1])
-                key = qz + kappa * abs(qz) * math.sqrt(dx * dx + dy * dy)
-                if key < best_key:
-                    best_key = key
-                    best_k = k
-                    best = r
+            best_k, best, c0, c1, c2, cov = _composite(flow, jac, nnf, i, h, w, n_surface, cx, cy, shadow_index,
+                                                       color, albedo, irr, vis, depth, coverage, alpha, light_w,
+                                                       lit, subpixel, kappa, ztol)
             out_layer[i] = best_k
             out_src[i] = best
-            if best < 0:
-                out_defined[i] = escapes[i]
-                out_covered[i] = False
-                out_rgb[i, 0] = 0.0
-                out_rgb[i, 1] = 0.0
-                out_rgb[i, 2] = 0.0
-                continue
-            out_defined[i] = True
-            out_covered[i] = True
-            k = best_k
-            base, w0, w1, w2, w3 = _subpixel(flow, jac, k, best, h, w, cx, cy, depth, coverage, k, ztol, subpixel)
-            c0, c1, c2 = _fetch3(color, k, base, w, w0, w1, w2, w3)
-            if lit:
-                a0, a1, a2 = _fetch3(albedo, k, base, w, w0, w1, w2, w3)
-                for li in range(n_l):
-                    e0, e1, e2, v = _fetch_light(irr, vis, k, li, base, w, w0, w1, w2, w3)
-                    vp = v
-                    sf = shadow_index[k, li]
-                    if sf >= 0:
-                        r2 = nnf[sf, i]
-                        if r2 >= 0:
-                            sb, s0, s1, s2, s3 = _subpixel(flow, jac, sf, r2, h, w, cx, cy, depth, coverage,
-                                                           k, ztol, subpixel)
-                            vp = _fetch_vis(vis, k, li, sb, w, s0, s1, s2, s3)
-                    dv = light_w[li] * vp - v
-                    if dv != 0.0:
-                        c0 += a0 * inv_pi * e0 * dv
-                        c1 += a1 * inv_pi * e1 * dv
-                        c2 += a2 * inv_pi * e2 * dv
+            out_defined[i] = escapes[i] if best < 0 else True
+            out_covered[i] = cov
             out_rgb[i, 0] = c0
             out_rgb[i, 1] = c1
             out_rgb[i, 2] = c2
@@ -480,8 +522,8 @@ def _shade(flow, jac, nnf, h, w, n_surface, shadow_index, color, albedo, irr, vi
 
 @njit(parallel=True)
 def _accumulate(rgb, defined, covered, h, w, outputs, weights, acc_rgb, acc_w, acc_cov):
-    """acc_rgb[o] += a * rgb, acc_w[o] += a over defined pixels, acc_cov[o] += mean(a) over
-    covered ones, for every (o, a) of the row."""
+    """acc_rgb[o] += a * rgb, acc_w[o] += a and acc_cov[o] += mean(a) * coverage over defined
+    pixels (``covered`` (N,) float32 coverage), for every (o, a) of the row."""
     n = outputs.shape[0]
     n_c = weights.shape[1]
     for y in prange(h):
@@ -498,8 +540,8 @@ def _accumulate(rgb, defined, covered, h, w, outputs, weights, acc_rgb, acc_w, a
                     acc_rgb[o, i, c] += weights[j, c if n_c == 3 else 0] * np.float64(rgb[i, c])
                 for c in range(n_c):
                     acc_w[o, i, c] += weights[j, c]
-                if covered[i]:
-                    acc_cov[o, i] += a_mean
+                if covered[i] != 0.0:
+                    acc_cov[o, i] += a_mean * np.float64(covered[i])
 
 
 # --- executor ------------------------------------------------------------------------------------
@@ -616,7 +658,7 @@ class CpuExecutor:
         jac = np.zeros((n_f, n_px, 4), np.float32)
         jac[..., 0] = jac[..., 3] = 1.0
         ldi_f = [flat(a) for a in (scene.color, scene.albedo, scene.irradiance, scene.visibility,
-                                   scene.depth, scene.coverage)]
+                                   scene.depth, scene.coverage, scene.alpha)]
         escapes_f = scene.escapes.reshape(n_px)
         n_o = plan.n_outputs
         n_c = 3 if np.ndim(plan.aggregation[2]) == 2 else 1
@@ -732,7 +774,7 @@ class CpuExecutor:
         h, w, n_f = scene.height, scene.width, scene.n_flow_layers
         nnf, depth = np.empty((n_f, h, w), np.int32), np.empty((n_f, h, w), np.float32)
         rgb = np.empty((h, w, 3), np.float32)
-        defined, covered = np.empty((h, w), np.bool_), np.empty((h, w), np.bool_)
+        defined, covered = np.empty((h, w), np.bool_), np.empty((h, w), np.float32)
         pick_layer, pick_src = np.empty((h, w), np.int32), np.empty((h, w), np.int32)
         n = h * w
         warp.slots_to_frame(slots, pool.nnf, pool.depth, pool.rgb, pool.flag, pool.pick, active.shape[1], pool.tile,

@@ -36,8 +36,14 @@ Conventions (both executors):
   the ground truth sees a ray that hits nothing. At a sample where no surface layer has an
   accepted candidate for x, x shows the environment when x's root ray escapes; otherwise x is
   *undefined* (a disocclusion of something the LDI did not capture).
-- **Aggregation** (§5.4): output o accumulates ``A[i, o] * rgb_i``, ``A[i, o]`` and
-  ``A[i, o] * coverage_i`` over the samples where the pixel is defined (per channel for RGB
+- **Sub-pixel coverage** (past the paper's §6.4 limit, :mod:`planner.ldi_aa`): every covered
+  texel has a coverage alpha in (0, 1] (:attr:`Prepared.alpha`; 1 for a one-ray-per-pixel
+  LDI). A pixel shows its surface candidates in the candidate order composited front to back,
+  ``rgb = sum_j T_j alpha_j c_j`` with ``T_j = prod_{i<j} (1 - alpha_i)``, until one is opaque;
+  its coverage is ``1 - prod_j (1 - alpha_j)`` (the rest is the environment). With every alpha
+  1 this is the front candidate alone, bit for bit.
+- **Aggregation** (§5.4): output o accumulates ``A[i, o] * rgb_i`` (premultiplied by the
+  pixel's coverage), ``A[i, o]`` and ``A[i, o] * coverage_i`` over the samples where the pixel is defined (per channel for RGB
   weights; coverage with the channel mean): undefined samples are left out and the weights
   renormalised over the defined ones. RGB is the mean over covered samples (straight; the
   premultiplied form is the mean over defined samples, the environment counting black), alpha
@@ -152,6 +158,7 @@ class Prepared:
     visibility: np.ndarray  # (L, H, W, n_l) float32
     depth: np.ndarray  # (L, H, W) float32 (root depth; inf where empty)
     coverage: np.ndarray  # (L, H, W) bool
+    alpha: np.ndarray  # (L, H, W) float32 sub-pixel coverage, (0, 1] where covered (flowschema.ldi)
     layer_of: np.ndarray  # (L, H, W) int: the LDI's layer at each sorted layer, -1 empty
     root: np.ndarray  # (F, H, W, 3) float32
     weights: np.ndarray  # (F, H, W, K, 3) float32
@@ -201,9 +208,9 @@ def prepare(ldi: Ldi, flow: FlowModel, sort: bool = True) -> Prepared:
     irr = ldi.irradiance if n_lights else np.zeros((n_layers, h, w, 0, 3), np.float32)
     vis = ldi.visibility if n_lights else np.zeros((n_layers, h, w, 0), np.float32)
     if identity:
-        color, albedo, depth, coverage = ldi.color, ldi.albedo, ldi.depth, cov
+        color, albedo, depth, coverage, alpha = ldi.color, ldi.albedo, ldi.depth, cov, ldi.alpha
     else:
-        color, albedo, irr, vis = (_gather(a, src) for a in (ldi.color, ldi.albedo, irr, vis))
+        color, albedo, irr, vis, alpha = (_gather(a, src) for a in (ldi.color, ldi.albedo, irr, vis, ldi.alpha))
         depth = _gather(ldi.depth, src, np.inf)
         coverage = src >= 0
 
@@ -249,7 +256,8 @@ def prepare(ldi: Ldi, flow: FlowModel, sort: bool = True) -> Prepared:
         height=h, width=w, n_layers=n_layers, n_lights=n_lights,
         lit=(ldi.shading != "albedo" and n_lights > 0),
         color=f32(color), albedo=f32(albedo), irradiance=f32(irr), visibility=f32(vis),
-        depth=f32(depth), coverage=np.ascontiguousarray(coverage), layer_of=src,
+        depth=f32(depth), coverage=np.ascontiguousarray(coverage), alpha=f32(np.where(coverage, alpha, 0.0)),
+        layer_of=src,
         root=f32(root), weights=f32(weights), valid=np.ascontiguousarray(valid),
         flow_kind=np.asarray(kinds, np.int8), flow_layer=np.asarray(layers, np.int32),
         flow_light=np.asarray(lights, np.int32), shadow_index=shadow_index,

@@ -238,7 +238,7 @@ class _Replay:
         surf[:, :, 0, :3] = sc.color.reshape(n_l, n, 3)
         surf[:, :, 0, 3] = sc.depth.reshape(n_l, n)
         surf[:, :, 1, :3] = sc.albedo.reshape(n_l, n, 3)
-        surf[:, :, 1, 3] = sc.coverage.reshape(n_l, n)
+        surf[:, :, 1, 3] = sc.alpha.reshape(n_l, n)  # sub-pixel coverage, 0 empty
         self.b_surf = mk(surf, what="LDI layers")
         n_li = sc.n_lights
         light = np.zeros((n_l, n, max(n_li, 1), 4), np.float32)
@@ -416,7 +416,7 @@ class _Replay:
             flow=np.ascontiguousarray(cand[..., :3]), magnification=np.ascontiguousarray(cand[..., 3]),
             pick_layer=pick[..., 0].copy(), pick_src=pick[..., 1].copy(),
             rgb=np.ascontiguousarray(rgba[..., :3]), defined=rgba[..., 3] != 0, active=active.copy(),
-            scene=self.scene, covered=rgba[..., 3] == 1,
+            scene=self.scene, covered=np.maximum(rgba[..., 3] - 1.0, 0.0),
         )
 
     def finish(self):

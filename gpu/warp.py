@@ -44,7 +44,7 @@ import math
 import numpy as np
 from numba import prange
 
-from gpu.cpu import _INF, _difference, _evaluate, _fetch3, _fetch_light, _fetch_vis, _subpixel
+from gpu.cpu import _INF, _composite, _difference, _evaluate
 from gpu.jit import njit
 
 #: slot flag bits
@@ -590,71 +590,36 @@ def frame_to_slots(active_list, new_slots, nnf, depth, pool_nnf, pool_depth, poo
 
 @njit(parallel=True)
 def shade_tiles(active_list, new_slots, pool_nnf, cand, jac, n_tx, tile, h, w, n_surface, shadow_index, color,
-                albedo, irr, vis, depth, coverage, light_w, lit, subpixel, kappa, ztol, escapes, pool_rgb,
+                albedo, irr, vis, depth, coverage, alpha, light_w, lit, subpixel, kappa, ztol, escapes, pool_rgb,
                 pool_flag, pool_pick):
     """Pick and shade (:func:`gpu.cpu._shade`, per pixel the same code) on the active tiles,
-    into their slots: rgb (S, T*T, 3) float32, flag (S, T*T) uint8 (DEFINED | COVERED), pick
-    (S, T*T, 2) int32 (surface flow layer, source)."""
-    n_l = light_w.shape[0]
-    inv_pi = 1.0 / math.pi
+    into their slots: rgba (S, T*T, 4) float32 (premultiplied rgb, coverage), flag (S, T*T)
+    uint8 (DEFINED | COVERED), pick (S, T*T, 2) int32 (surface flow layer, source)."""
     for a in prange(active_list.shape[0]):
         t = active_list[a]
         s = new_slots[t]
         ty = t // n_tx
         tx = t - ty * n_tx
+        nnf_s = pool_nnf[s]
         for y in range(ty * tile, min(h, ty * tile + tile)):
             cy = y + 0.5
             for x in range(tx * tile, min(w, tx * tile + tile)):
                 cx = x + 0.5
                 i = y * w + x
                 j = (y - ty * tile) * tile + x - tx * tile
-                best_key = _INF
-                best_k = -1
-                best = -1
-                for k in range(n_surface):
-                    r = pool_nnf[s, k, j]
-                    if r < 0:
-                        continue
-                    qz = np.float64(cand[k, r, 2])
-                    dx = cx - np.float64(cand[k, r, 0])
-                    dy = cy - np.float64(cand[k, r, 1])
-                    key = qz + kappa * abs(qz) * math.sqrt(dx * dx + dy * dy)
-                    if key < best_key:
-                        best_key = key
-                        best_k = k
-                        best = r
+                best_k, best, c0, c1, c2, cov = _composite(cand, jac, nnf_s, j, h, w, n_surface, cx, cy,
+                                                           shadow_index, color, albedo, irr, vis, depth, coverage,
+                                                           alpha, light_w, lit, subpixel, kappa, ztol)
                 pool_pick[s, j, 0] = best_k
                 pool_pick[s, j, 1] = best
                 if best < 0:
                     pool_flag[s, j] = DEFINED if escapes[i] else 0
-                    pool_rgb[s, j, 0] = 0.0
-                    pool_rgb[s, j, 1] = 0.0
-                    pool_rgb[s, j, 2] = 0.0
-                    continue
-                pool_flag[s, j] = DEFINED | COVERED
-                k = best_k
-                base, w0, w1, w2, w3 = _subpixel(cand, jac, k, best, h, w, cx, cy, depth, coverage, k, ztol, subpixel)
-                c0, c1, c2 = _fetch3(color, k, base, w, w0, w1, w2, w3)
-                if lit:
-                    a0, a1, a2 = _fetch3(albedo, k, base, w, w0, w1, w2, w3)
-                    for li in range(n_l):
-                        e0, e1, e2, v = _fetch_light(irr, vis, k, li, base, w, w0, w1, w2, w3)
-                        vp = v
-                        sf = shadow_index[k, li]
-                        if sf >= 0:
-                            r2 = pool_nnf[s, sf, j]
-                            if r2 >= 0:
-                                sb, s0, s1, s2, s3 = _subpixel(cand, jac, sf, r2, h, w, cx, cy, depth, coverage,
-                                                               k, ztol, subpixel)
-                                vp = _fetch_vis(vis, k, li, sb, w, s0, s1, s2, s3)
-                        dv = light_w[li] * vp - v
-                        if dv != 0.0:
-                            c0 += a0 * inv_pi * e0 * dv
-                            c1 += a1 * inv_pi * e1 * dv
-                            c2 += a2 * inv_pi * e2 * dv
+                else:
+                    pool_flag[s, j] = DEFINED | COVERED
                 pool_rgb[s, j, 0] = c0
                 pool_rgb[s, j, 1] = c1
                 pool_rgb[s, j, 2] = c2
+                pool_rgb[s, j, 3] = cov
 
 
 @njit(parallel=True)
@@ -691,7 +656,7 @@ def flush_slots(flush, pool_tile, pool_pend, pool_rgb, pool_flag, n_tx, tile, h,
                     for c in range(n_c):
                         acc_w[o, i, c] += pool_pend[s, o, c]
                     if fl & COVERED:
-                        acc_cov[o, i] += a_mean
+                        acc_cov[o, i] += a_mean * np.float64(pool_rgb[s, j, 3])
 
 
 @njit
@@ -742,7 +707,7 @@ def step_slots(parent, active, refcount, free, n_free, pool_tile, pool_pend, row
 def slots_to_frame(slots, pool_nnf, pool_depth, pool_rgb, pool_flag, pool_pick, n_tx, tile, h, w, nnf, depth, rgb,
                    defined, covered, pick_layer, pick_src):
     """Full-frame arrays of a state (for :class:`gpu.cpu.SampleState`): nnf / depth (F, N),
-    rgb (N, 3), defined / covered (N,), pick_layer / pick_src (N,)."""
+    rgb (N, 3), defined (N,), covered (N,) coverage, pick_layer / pick_src (N,)."""
     n_f = nnf.shape[0]
     for y in prange(h):
         ty = y // tile
@@ -757,7 +722,7 @@ def slots_to_frame(slots, pool_nnf, pool_depth, pool_rgb, pool_flag, pool_pick, 
             for c in range(3):
                 rgb[i, c] = pool_rgb[s, j, c]
             defined[i] = (pool_flag[s, j] & DEFINED) != 0
-            covered[i] = (pool_flag[s, j] & COVERED) != 0
+            covered[i] = pool_rgb[s, j, 3]
             pick_layer[i] = pool_pick[s, j, 0]
             pick_src[i] = pool_pick[s, j, 1]
 
@@ -781,7 +746,7 @@ class TileStates:
         tt, old = self.tile * self.tile, self.capacity
         fields = {"nnf": ((self.n_f, tt), np.int32), "depth": ((self.n_f, tt), np.float32),
                   "nvalid": ((self.n_f,), np.int32), "bbox": ((self.n_f, 4), np.int32),
-                  "rgb": ((tt, 3), np.float32), "flag": ((tt,), np.uint8), "pick": ((tt, 2), np.int32),
+                  "rgb": ((tt, 4), np.float32), "flag": ((tt,), np.uint8), "pick": ((tt, 2), np.int32),
                   "pend": ((self.n_o, self.n_c), np.float64), "tile_of": ((), np.int32), "refcount": ((), np.int32)}
         for name, (shape, dtype) in fields.items():
             new = np.zeros((capacity,) + shape, dtype)

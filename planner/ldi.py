@@ -17,6 +17,7 @@ import numpy as np
 from flowschema.ldi import Ldi
 from planner.camera import ThinLensCamera
 from planner.progress import Progress
+from planner.ldi_aa import cluster_surfaces
 from planner.raytrace import Hits, RayScene
 from planner.shading import albedo_at, shade, shaded_lights
 from usd_plugin.snapshot import SceneSnapshot
@@ -37,6 +38,7 @@ def render_ldi(
     seed: int = 0,
     ray_scene: RayScene | None = None,
     log=None,
+    spp: int = 1,
 ) -> Ldi:
     """The root LDI of ``snapshot`` at ``width x height`` with up to ``max_layers`` layers.
 
@@ -44,51 +46,35 @@ def render_ldi(
     shutter interval the root time belongs to (default: the snapshot time). ``log``: progress
     lines with an estimate while the texels are shaded, when that takes more than a few seconds
     (:class:`planner.progress.Progress`; 1024² lit with shadow rays takes ~15 s here).
+    ``spp``: sub-pixel rays per pixel; 1 is the paper's one visibility sample per pixel (every
+    texel's coverage is 1), more gives anti-aliased texels with a fractional coverage and
+    box-filtered shading (:mod:`planner.ldi_aa`).
     """
     if max_layers < 1:
         raise ValueError("max_layers must be >= 1")
+    if spp < 1:
+        raise ValueError("spp must be >= 1")
     cam = ThinLensCamera(snapshot.camera, width, height)
     rs = ray_scene or RayScene(snapshot)
-    x, y = cam.pixel_centres()
-    origins, dirs = cam.world_rays(x, y)  # pinhole: lens centre
-    layers = rs.all_hits(origins, dirs, max_layers, cam.clip_distances(dirs))  # camera clippingRange
     lights = shaded_lights(snapshot) if shading == "lit" else ()
-    n_l = len(lights)
-    n_layers = max(1, len(layers))
-    out = _empty_ldi_arrays(n_layers, height, width, n_l)
+    object_ids = np.asarray([m.object_id for m in snapshot.meshes], np.int32)
     rng = np.random.default_rng(seed)
-    progress = Progress("LDI shading", sum(int(np.count_nonzero(h.hit)) for h in layers), log, unit="texels")
-    for k, hits in enumerate(layers):
-        idx = np.nonzero(hits.hit)[0]
-        sub = _subset(hits, idx)
-        position, normal = rs.surface(sub, origins[idx], dirs[idx])
-        albedo = albedo_at(snapshot, sub)
-        camera_pos = (position - snapshot.camera.world_from_camera[:3, 3]) @ snapshot.camera.world_from_camera[:3, :3]
-        depth = -camera_pos[:, 2]
-        if lights:
-            xi = _stratified_xi(rng, idx.size, dome_samples) if any(l.kind == "dome" for l in lights) else None
-            sh = shade(rs, position, normal, dirs[idx], albedo, None, xi, lights)
-            color = sh.radiance("lit")
-        else:
-            color = albedo
-        object_ids = np.asarray([m.object_id for m in snapshot.meshes], np.int32)
-        values = {
-            "color": color,
-            "depth": depth,
-            "position": position,
-            "normal": normal,
-            "albedo": albedo,
-            "object_id": object_ids[sub.item],
-            "prim_id": sub.prim,
-            "bary": sub.bary,
-        }
-        if lights:
-            values["irradiance"] = sh.irradiance
-            values["visibility"] = sh.visibility
-        for name, value in values.items():
-            _pixels(out[name], k)[idx] = value
-        progress.update(progress.done + idx.size)
-    progress.close()
+    ctx = (snapshot, rs, lights, object_ids, rng, dome_samples)
+    if spp == 1:
+        x, y = cam.pixel_centres()
+        origins, dirs = cam.world_rays(x, y)  # pinhole: lens centre
+        layers = rs.all_hits(origins, dirs, max_layers, cam.clip_distances(dirs))  # camera clippingRange
+        out = _empty_ldi_arrays(max(1, len(layers)), height, width, len(lights))
+        progress = Progress("LDI shading", sum(int(np.count_nonzero(h.hit)) for h in layers), log, unit="texels")
+        for k, hits in enumerate(layers):
+            idx = np.nonzero(hits.hit)[0]
+            values = _texels(ctx, _subset(hits, idx), origins[idx], dirs[idx])
+            values["alpha"] = np.ones(idx.size)
+            _store(out, k, idx, values)
+            progress.update(progress.done + idx.size)
+        progress.close()
+    else:
+        out = _render_aa(ctx, cam, width, height, max_layers, spp, seed, log)
     return Ldi(
         **out,
         camera=snapshot.camera,
@@ -99,8 +85,62 @@ def render_ldi(
         object_paths=_object_paths(snapshot),
         shading=shading,
         scene_path=str(scene_path),
-        extra={"max_layers": int(max_layers)},
+        extra={"max_layers": int(max_layers), "ldi_spp": int(spp)},
     )
+
+
+def _texels(ctx, hits: Hits, origins: np.ndarray, dirs: np.ndarray) -> dict[str, np.ndarray]:
+    """The LDI channels of n hits (rays ``origins`` / ``dirs`` (n, 3) float64): geometry and shading."""
+    snapshot, rs, lights, object_ids, rng, dome_samples = ctx
+    position, normal = rs.surface(hits, origins, dirs)
+    albedo = albedo_at(snapshot, hits)
+    camera_pos = (position - snapshot.camera.world_from_camera[:3, 3]) @ snapshot.camera.world_from_camera[:3, :3]
+    values = {"depth": -camera_pos[:, 2], "position": position, "normal": normal, "albedo": albedo,
+              "object_id": object_ids[hits.item], "prim_id": hits.prim, "bary": hits.bary}
+    if lights:
+        n = hits.t.shape[0]
+        xi = _stratified_xi(rng, n, dome_samples) if any(l.kind == "dome" for l in lights) else None
+        sh = shade(rs, position, normal, dirs, albedo, None, xi, lights)
+        values.update(color=sh.radiance("lit"), irradiance=sh.irradiance, visibility=sh.visibility)
+    else:
+        values["color"] = albedo
+    return values
+
+
+#: channels of an anti-aliased texel that are box-filtered over its sub-rays; the rest, light
+#: irradiance and visibility included, are those of the pixel-centre ray (a visibility averaged
+#: over a shadow edge inside the pixel has no one shadow flow: measured on Bouncing Cubes 64²,
+#: it made a shadow layer move 54 px at a pilot instead of 4 and the plan need 7.6 M samples)
+_FILTERED = ("color", "albedo")
+
+
+def _render_aa(ctx, cam, width: int, height: int, max_layers: int, spp: int, seed: int, log) -> dict:
+    """LDI arrays from ``spp`` sub-pixel rays per pixel (:mod:`planner.ldi_aa`); ``alpha`` = coverage."""
+    snapshot, rs, lights, object_ids = ctx[:4]
+    surf = cluster_surfaces(rs, cam, object_ids, spp, max_layers, seed)
+    out = _empty_ldi_arrays(max(1, surf.n_layers), height, width, len(lights))
+    progress = Progress("LDI shading", surf.entry_surface.size, log, unit="sub-pixel hits")
+    sub = _texels(ctx, surf.entry_hits, surf.entry_origin, surf.entry_dir)  # every sub-ray hit, shaded
+    progress.update(surf.entry_surface.size)
+    progress.close()
+    values = _texels(ctx, surf.centre, surf.centre_origin, surf.centre_dir)
+    count = np.bincount(surf.entry_surface, minlength=surf.pixel.size).astype(np.float64)
+    for name in _FILTERED:
+        if name not in sub:
+            continue
+        v = sub[name].reshape(sub[name].shape[0], -1)
+        mean = np.stack([np.bincount(surf.entry_surface, v[:, c], surf.pixel.size) for c in range(v.shape[1])], -1)
+        values[name] = (mean / count[:, None]).reshape((-1,) + sub[name].shape[1:])
+    values["alpha"] = surf.alpha
+    for k in range(surf.n_layers):
+        sel = surf.layer == k
+        _store(out, k, surf.pixel[sel], {n: v[sel] for n, v in values.items()})
+    return out
+
+
+def _store(out: dict, k: int, idx: np.ndarray, values: dict) -> None:
+    for name, value in values.items():
+        _pixels(out[name], k)[idx] = value
 
 
 def _object_paths(snapshot: SceneSnapshot) -> tuple[str, ...]:
@@ -125,6 +165,7 @@ def _empty_ldi_arrays(n_layers: int, h: int, w: int, n_l: int) -> dict[str, np.n
         "bary": np.zeros((n_layers, h, w, 2), f),
         "irradiance": np.zeros((n_layers, h, w, n_l, 3), f),
         "visibility": np.zeros((n_layers, h, w, n_l), f),
+        "alpha": np.zeros((n_layers, h, w), f),
     }
 
 

@@ -50,7 +50,7 @@ class BakeSettings:
     outputs: str = "single"
     p: float = 1.0
     pilots: int = 12
-    layers: int = 4
+    layers: int = 8  # upper bound; the layers kept are chosen per shot (planner.layers)
     fstop: float | None = None
     focus_distance: float | None = None
     shading: str = "lit"
@@ -62,6 +62,7 @@ class BakeSettings:
     raise_p: bool = False
     baseline: float | None = None
     precision: str = "half"
+    ldi_spp: int = 1  # sub-pixel rays per LDI pixel (planner.ldi_aa); the CLI's default is tools.cli.DEFAULT_LDI_SPP
     extra: dict = field(default_factory=dict)
 
 
@@ -73,6 +74,7 @@ def build_flow(scene_path, settings: BakeSettings, views: str = "none", log=prin
     from planner.flow.shadow import shadow_layers_needed
     from planner.flowmodel import build_flow_model, check_pilots
     from planner.guard import choose_guard_band
+    from planner.layers import choose_layers, keep_layers
     from planner.ldi import render_ldi
     from tools.shot import Shot
 
@@ -99,11 +101,14 @@ def build_flow(scene_path, settings: BakeSettings, views: str = "none", log=prin
     seconds["guard"], t = time.perf_counter() - t, time.perf_counter()
     ctx = dataclasses.replace(ctx, shot=shot.guarded(width, height, guard.pixels))
     ldi = render_ldi(guard.widen(snap), *guard.extended, s.layers, s.shading, shot.frame, str(scene_path),
-                     seed=s.seed, ray_scene=guard.ray_scene, log=log)
+                     seed=s.seed, ray_scene=guard.ray_scene, log=log, spp=s.ldi_spp)
     ldi.extra["guard_band"] = guard.pixels
     seconds["shading"], t = time.perf_counter() - t, time.perf_counter()
     shadows = shadow_layers_needed(ldi, domain) if effects.shadows else []
     model = build_flow_model(ldi, domain, ctx, s.pilots, shadow_layers=shadows, log=log).model
+    choice = choose_layers(ldi, model, s.layers)  # --layers is an upper bound (planner.layers)
+    log(choice.message())
+    ldi, model = keep_layers(ldi, model, choice)
     seconds["flow"] = time.perf_counter() - t
     return shot, effects, domain, ldi, model, seconds
 

@@ -86,7 +86,8 @@ def cmd_ldi(args) -> int:
     effects = resolve_effects(shot, shot.camera, shot.frame, "none", args.shading)
     snap = shot.snapshot(effects.root_time)
     t1 = time.perf_counter()
-    ldi = render_ldi(snap, width, height, args.layers, args.shading, shot.frame, str(args.scene), seed=args.seed)
+    ldi = render_ldi(snap, width, height, args.layers, args.shading, shot.frame, str(args.scene), seed=args.seed,
+                     spp=args.ldi_spp)
     t2 = time.perf_counter()
     ldi.write_exr(out)
     t3 = time.perf_counter()
@@ -180,7 +181,7 @@ def cmd_flow(args) -> int:
     settings = BakeSettings(
         camera=args.camera, frame=args.frame, res=args.res, effects=args.effects, pilots=args.pilots,
         layers=args.layers, fstop=args.fstop, focus_distance=args.focus_distance, shading=args.shading,
-        seed=args.seed, baseline=args.baseline, precision=args.precision,
+        seed=args.seed, baseline=args.baseline, precision=args.precision, ldi_spp=args.ldi_spp,
     )
     _, _, domain, ldi, model, seconds = build_flow(args.scene, settings, args.views, log=_err)
     t = time.perf_counter()
@@ -236,6 +237,7 @@ def _bake_settings(args):
         pilots=args.pilots, layers=args.layers, fstop=args.fstop, focus_distance=args.focus_distance,
         shading=args.shading, seed=args.seed, tile=args.tile, clusters=args.clusters, shutter=args.shutter,
         max_samples=args.max_samples, raise_p=args.raise_p, baseline=args.baseline, precision=args.precision,
+        ldi_spp=args.ldi_spp,
     )
 
 
@@ -302,6 +304,10 @@ def cmd_info(args) -> int:
             print(f"{key}:")
             for item in value:
                 print("  - " + ", ".join(f"{k}={v}" for k, v in item.items()))
+        elif isinstance(value, list) and value and all(isinstance(v, str) for v in value):
+            print(f"{key}:")
+            for item in value:
+                print(f"  - {item}")
         else:
             print(f"{key}: {value}")
     return 0
@@ -342,11 +348,25 @@ def describe_file(path: Path) -> dict:
             "camera": ldi.camera.prim_path,
             "shading": ldi.shading,
             "scene": ldi.scene_path,
+            **_layer_record(ldi.extra),
         }
     from flowschema import usd_io
 
     usd_io.probe_layer(path)
-    return usd_io.info(path)
+    data = usd_io.info(path)
+    data.update(_layer_record(data.pop("ldi_extra", {})))
+    return data
+
+
+def _layer_record(extra: dict) -> dict:
+    """``ldi_spp`` and ``layer_choice`` (planner.layers: the layers kept and why) of an LDI header's extra."""
+    out = {"ldi_spp": int(extra.get("ldi_spp", 1))}
+    choice = extra.get("layer_choice")
+    if isinstance(choice, dict):
+        out["layers_kept"] = choice.get("kept")
+        out["layer_budget"] = choice.get("budget")
+        out["layer_reasons"] = list(choice.get("reasons", []))
+    return out
 
 
 # -- argument parsing ----------------------------------------------------------------------------
@@ -359,6 +379,7 @@ def _parser() -> argparse.ArgumentParser:
     ldi = sub.add_parser("ldi", help="render the root layered depth image (multi-part EXR)")
     _shot_args(ldi)
     ldi.add_argument("--layers", type=_positive_int, default=4, help="most LDI layers (default 4)")
+    _ldi_spp_arg(ldi)
     ldi.set_defaults(func=cmd_ldi)
 
     ref = sub.add_parser("reference", help="distribution ray tracing: the ground truth")
@@ -384,6 +405,7 @@ def _parser() -> argparse.ArgumentParser:
     _shot_args(flow)
     _effect_args(flow)
     flow.add_argument("--layers", type=_positive_int, default=4, help="most LDI layers (default 4)")
+    _ldi_spp_arg(flow)
     flow.add_argument("--pilots", type=int, default=12, help="pilot samples K besides s = 0, 1 to 256 (default 12)")
     flow.add_argument("--views", choices=("none", "stereo", "lightfield"), default="none",
                       help="view dimensions for stereo / light-field outputs (default none)")
@@ -449,12 +471,23 @@ def _shot_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--output", type=Path, required=True, metavar="PATH", help="output file")
 
 
+#: sub-pixel rays per LDI texel by default (planner.ldi_aa; measured in its module docstring)
+DEFAULT_LDI_SPP = 4
+
+
+def _ldi_spp_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--ldi-spp", type=_positive_int, default=DEFAULT_LDI_SPP, metavar="N",
+                   help=f"jittered sub-pixel rays per LDI pixel: anti-aliased coverage and box-filtered shading; "
+                        f"1 = one ray per pixel (default {DEFAULT_LDI_SPP})")
+
+
 def _bake_args(p: argparse.ArgumentParser) -> None:
     _effect_args(p)
     p.add_argument("--outputs", default="single", help="single | stereo | lightfield:NxM | upsample:K (comma list)")
     p.add_argument("--p", type=float, default=1.0, help="largest pixel motion per warp (default 1)")
     p.add_argument("--pilots", type=int, default=12, help="pilot samples K besides s = 0, 1 to 256 (default 12)")
     p.add_argument("--layers", type=_positive_int, default=4, help="most LDI layers (default 4)")
+    _ldi_spp_arg(p)
     p.add_argument("--tile", type=int, default=16, help="tile size in pixels, a power of two (default 16)")
     p.add_argument("--clusters", type=int, default=20, help="k-means tile clusters (default 20)")
     p.add_argument("--shutter", choices=("box", "tent"), default="box", help="shutter filter (default box)")

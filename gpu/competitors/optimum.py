@@ -67,13 +67,13 @@ class OptimumPass:
         flat = lambda a: np.ascontiguousarray(a).reshape((a.shape[0], n_px) + a.shape[3:])  # noqa: E731
         root_f, weights_f, valid_f = flat(scene.root), scene.weights.reshape(n_f, n_px, -1), flat(scene.valid)
         ldi_f = [flat(a) for a in (scene.color, scene.albedo, scene.irradiance, scene.visibility,
-                                   scene.depth, scene.coverage)]
+                                   scene.depth, scene.coverage, scene.alpha)]
         flow_f = np.empty((n_f, n_px, 3), np.float32)
         jac = np.zeros((n_f, n_px, 4), np.float32)  # unused: the sub-pixel fetch is off
         nnf = np.empty((n_f, n_px), np.int32)
         rgb = np.empty((n_px, 3), np.float32)
         defined = np.empty(n_px, np.bool_)
-        covered = np.empty(n_px, np.bool_)
+        covered = np.empty(n_px, np.float32)
         layer = np.empty(n_px, np.int32)
         src = np.empty(n_px, np.int32)
         n_o = plan.n_outputs

@@ -1,11 +1,12 @@
 #version 430
-// Pick and shade (paper §5.3.2-5.3.3, gpu/cpu.py _shade) on the listed (updating) tiles: per output pixel the surface layer the
-// candidate order prefers (the z-test across sorted layers), then the colour at the sub-pixel
+// Pick and shade (paper §5.3.2-5.3.3, gpu/cpu.py _shade) on the listed (updating) tiles: per output pixel the surface layers in
+// the candidate order (the z-test across sorted layers), composited front to back by their texels' sub-pixel
+// coverage (alpha, surf[.].w of the second vec4) until one is opaque; each at the sub-pixel
 // source r + J^-1 (x - q) (offset clamped to +-1 px, bilinear over the 2x2 texels of the same
 // layer that are covered and within ZTOL_D relative depth, weights renormalised); lit: the LDI
 // colour plus albedo/pi * sum_l E_l (w_l V'_l - V_l), V'_l through the shadow layer's NNF.
-// No candidate: the environment (w = 2: defined, not covered, black) where the root ray escapes,
-// else undefined (w = 0); a surface has w = 1.
+// Output w: 0 undefined, else 1 + coverage (premultiplied rgb): no candidate is the environment
+// (w = 1: defined, coverage 0, black) where the root ray escapes, else undefined.
 // Double precision like the CPU executor. Defines: N_SURFACE, N_LIGHTS (>= 1 for the arrays),
 // N_LIGHTS_USED, LIT, SUBPIXEL, ZTOL_D, INV_PI_D.
 #include "common.glsl"
@@ -15,7 +16,7 @@ layout(local_size_x = LOCAL) in;
 layout(std430, binding = 0) readonly buffer Cand { vec4 cand[]; };   // (F, N)
 layout(std430, binding = 1) readonly buffer Jac { vec4 jac[]; };     // (F, N)
 layout(std430, binding = 2) readonly buffer Nnf { int nnf[]; };      // (F, N)
-layout(std430, binding = 3) readonly buffer Surf { vec4 surf[]; };   // (L, N, 2): (rgb, depth), (albedo, coverage)
+layout(std430, binding = 3) readonly buffer Surf { vec4 surf[]; };   // (L, N, 2): (rgb, depth), (albedo, alpha: sub-pixel coverage, 0 empty)
 layout(std430, binding = 4) readonly buffer Light { vec4 light[]; }; // (L, N, n_l): (E_l rgb, V_l)
 layout(std430, binding = 9) readonly buffer Params {
     double light_w[N_LIGHTS];   // w_l(s)
@@ -80,37 +81,11 @@ int subpixel(int f, int r, dvec2 c, int k, out dvec4 wts) {
 
 int tap(int base, int j) { return base + (j / 2) * u_w + (j % 2); }
 
-void main() {
+// radiance of sorted layer k's source r at pixel i (centre c)
+dvec3 shade_layer(int i, int k, int r, dvec2 c) {
     int n = u_w * u_h;
-    int x, y;
-    if (!tile_pixel(x, y)) return;
-    int i = y * u_w + x;
-    dvec2 c = dvec2(double(x) + 0.5LF, double(y) + 0.5LF);
-    double best_key = INF_D;
-    int best_k = -1;
-    int best = -1;
-    for (int k = 0; k < N_SURFACE; ++k) {
-        int r = nnf[k * n + i];
-        if (r < 0) continue;
-        vec4 q = cand[k * n + r];
-        precise double qz = double(q.z);
-        precise double dx = c.x - double(q.x);
-        precise double dy = c.y - double(q.y);
-        precise double key = qz + KAPPA_D * abs(qz) * sqrt(dx * dx + dy * dy);
-        if (key < best_key) {
-            best_key = key;
-            best_k = k;
-            best = r;
-        }
-    }
-    out_pick[i] = ivec2(best_k, best);
-    if (best < 0) {
-        out_rgba[i] = vec4(0.0, 0.0, 0.0, escapes[i] != 0 ? 2.0 : 0.0);
-        return;
-    }
-    int k = best_k;
     dvec4 wt;
-    int base = subpixel(k, best, c, k, wt);
+    int base = subpixel(k, r, c, k, wt);
     int lbase = k * n;
     precise dvec3 col = dvec3(0.0LF);
     for (int j = 0; j < 4; ++j) {
@@ -149,5 +124,57 @@ void main() {
         }
     }
 #endif
-    out_rgba[i] = vec4(vec3(col), 1.0);
+    return col;
+}
+
+void main() {
+    int n = u_w * u_h;
+    int x, y;
+    if (!tile_pixel(x, y)) return;
+    int i = y * u_w + x;
+    dvec2 c = dvec2(double(x) + 0.5LF, double(y) + 0.5LF);
+    // the candidates in the candidate order (key, then layer), composited front to back with
+    // alpha = the source texel's sub-pixel coverage until one is opaque (gpu/cpu.py _composite)
+    int first_k = -1;
+    int first = -1;
+    double prev_key = -INF_D;
+    int prev_k = -1;
+    precise dvec3 col = dvec3(0.0LF);
+    precise double trans = 1.0LF;
+    for (int pass = 0; pass < N_SURFACE; ++pass) {
+        double best_key = INF_D;
+        int best_k = -1;
+        int best = -1;
+        for (int k = 0; k < N_SURFACE; ++k) {
+            int r = nnf[k * n + i];
+            if (r < 0) continue;
+            vec4 q = cand[k * n + r];
+            precise double qz = double(q.z);
+            precise double dx = c.x - double(q.x);
+            precise double dy = c.y - double(q.y);
+            precise double key = qz + KAPPA_D * abs(qz) * sqrt(dx * dx + dy * dy);
+            if ((key > prev_key || (key == prev_key && k > prev_k)) && key < best_key) {
+                best_key = key;
+                best_k = k;
+                best = r;
+            }
+        }
+        if (best < 0) break;
+        if (first_k < 0) {
+            first_k = best_k;
+            first = best;
+        }
+        double alpha = double(surf[2 * (best_k * n + best) + 1].w);
+        col += (trans * alpha) * shade_layer(i, best_k, best, c);
+        trans *= 1.0LF - alpha;
+        if (trans <= 0.0LF) break;
+        prev_key = best_key;
+        prev_k = best_k;
+    }
+    out_pick[i] = ivec2(first_k, first);
+    if (first < 0) {
+        out_rgba[i] = vec4(0.0, 0.0, 0.0, escapes[i] != 0 ? 1.0 : 0.0);
+        return;
+    }
+    out_rgba[i] = vec4(vec3(col), float(1.0LF + (1.0LF - trans)));
 }

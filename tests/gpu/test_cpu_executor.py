@@ -49,7 +49,7 @@ def expected_images(states, plan):
         for o in range(n_o):
             num[o] += a[st["i"], o] * d * st["rgb"]
             den[o] += a[st["i"], o] * d
-            cov[o] += a[st["i"], o].mean() * (st["defined"] & st["covered"])
+            cov[o] += a[st["i"], o].mean() * (st["defined"] * st["covered"])
     premult = np.divide(num, den, out=np.zeros_like(num), where=den > 0)
     dm = den.mean(-1)
     alpha = np.divide(cov, dm, out=np.zeros_like(cov), where=dm > 0)

@@ -1,0 +1,165 @@
+"""Anti-aliased root LDI texels from jittered sub-pixel rays (past the paper's §6.4 limitation).
+
+The paper's LDI holds one visibility sample per pixel, so in-focus silhouettes are jagged and
+every warped copy of a silhouette is hard-edged. Here each pixel casts ``spp`` jittered pinhole
+rays (a Latin-hypercube pattern over the pixel square, one permutation per pixel, seeded) and
+finds every surface along each (:meth:`planner.raytrace.RayScene.all_hits`). The hits of one
+pixel are grouped into *surfaces*: the key of a hit is ``(object id, n)`` with n the number of
+earlier hits of the same object on the same sub-ray (a closed object's front and back are two
+surfaces). A surface becomes one LDI texel of the pixel:
+
+- **coverage** ``alpha = (sub-rays that hit it) / spp`` in (0, 1];
+- **box-filtered** shading channels (colour, albedo, irradiance, visibility): the mean over the
+  hits of its sub-rays;
+- **geometry** (depth, position, normal, triangle, barycentrics) and light visibility on the
+  pixel-*centre* ray where it crosses the triangle that the surface's sub-ray nearest the
+  centre hit (float64 Möller–Trumbore, :meth:`planner.raytrace.RayScene.refine`), so the root
+  flow lands on the pixel centre as in the paper's LDI; where the centre ray misses that
+  triangle (the surface ends inside the pixel), that sub-ray's own hit. (Extrapolating the
+  triangle's plane to the centre ray instead puts points off the surface, and on Bouncing Cubes
+  128² the shadow flow of such points on grazing back faces moved 25 px at a pilot.)
+
+Surfaces are ordered front to back by their nearest hit and the first ``max_layers`` kept. The
+executors composite a pixel's layers front to back with alpha = coverage (:mod:`gpu.cpu`), so a
+partly covered silhouette texel blends with what lies behind it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.raytrace import Hits, RayScene
+
+#: largest relative depth change allowed when a surface is re-intersected on the centre ray
+MAX_PLANE_STEP = 0.05
+#: barycentric slack of "the centre ray crosses the triangle" (edges shared with a neighbour)
+BARY_TOLERANCE = 1e-6
+
+
+@dataclass
+class Surfaces:
+    """The kept surfaces of all pixels (m of them), and the sub-ray hits that make them (e).
+
+    pixel, layer: (m,) int64 flat pixel and LDI layer; alpha (m,) float64 coverage;
+    centre: (m,) :class:`Hits` on the pixel-centre ray (geometry); entry_surface (e,) int64
+    the surface of every sub-ray hit; entry_ray (e,) int64 the sub-ray (pixel * spp + j);
+    entry_hits: (e,) :class:`Hits` of the sub-rays.
+    """
+
+    pixel: np.ndarray
+    layer: np.ndarray
+    alpha: np.ndarray
+    centre: Hits
+    entry_surface: np.ndarray
+    entry_ray: np.ndarray
+    entry_hits: Hits
+    entry_origin: np.ndarray | None = None  # (e, 3) float64 world origin of each hit's sub-ray
+    entry_dir: np.ndarray | None = None  # (e, 3) float64 unit world direction of each hit's sub-ray
+    centre_origin: np.ndarray | None = None  # (m, 3) float64 the ray of each surface's geometry ``centre``
+    centre_dir: np.ndarray | None = None  # (m, 3) float64
+
+    @property
+    def n_layers(self) -> int:
+        return int(self.layer.max(initial=-1)) + 1
+
+
+def subpixel_offsets(n_pixels: int, spp: int, seed: int) -> np.ndarray:
+    """(n_pixels, spp, 2) float64 offsets in [0, 1)^2 from the pixel's corner: a Latin hypercube
+    (x stratified, y stratified under a per-pixel random permutation), jittered; seeded."""
+    rng = np.random.default_rng([int(seed), 0xA11A5])
+    strata = (np.arange(spp) + rng.random((n_pixels, spp))) / spp
+    perm = np.argsort(rng.random((n_pixels, spp)), axis=1)
+    ys = (perm + rng.random((n_pixels, spp))) / spp
+    return np.stack([strata, ys], axis=-1)
+
+
+def cluster_surfaces(rs: RayScene, cam, object_ids: np.ndarray, spp: int, max_layers: int, seed: int) -> Surfaces:
+    """Cast ``spp`` jittered sub-rays per pixel of ``cam`` (a :class:`planner.camera.ThinLensCamera`)
+    through ``rs`` and group their hits into at most ``max_layers`` surfaces per pixel (module
+    docstring). ``object_ids`` (n_items,) int: the object id of every snapshot item."""
+    n_px = cam.width * cam.height
+    xc, yc = cam.pixel_centres()
+    off = subpixel_offsets(n_px, spp, seed)
+    sx = (np.floor(xc)[:, None] + off[..., 0]).ravel()
+    sy = (np.floor(yc)[:, None] + off[..., 1]).ravel()
+    origins, dirs = cam.world_rays(sx, sy)
+    # a sub-ray can meet more surfaces than the budget before the pixel's nearest ones are all found
+    hits = rs.all_hits(origins, dirs, max_layers + 2, cam.clip_distances(dirs))
+    if not hits:
+        return _no_surfaces()
+    ray = np.concatenate([np.nonzero(h.hit)[0] for h in hits]).astype(np.int64)
+    obj_layers = [np.where(h.hit, object_ids[np.maximum(h.item, 0)], -1) for h in hits]
+    occ = []  # earlier hits of the same object on the same sub-ray
+    for j, o in enumerate(obj_layers):
+        n = np.zeros(o.shape, np.int64)
+        for prev in obj_layers[:j]:
+            n += prev == o
+        occ.append(n[o >= 0])
+    occ_a = np.concatenate(occ)
+    obj = np.concatenate([o[o >= 0] for o in obj_layers]).astype(np.int64)
+    t = np.concatenate([h.t[h.hit] for h in hits])
+    entry = Hits(t, np.concatenate([h.item[h.hit] for h in hits]), np.concatenate([h.prim[h.hit] for h in hits]),
+                 np.concatenate([h.bary[h.hit] for h in hits]))
+    pixel = ray // spp
+    key = obj * (len(hits) + 1) + occ_a
+    # surfaces: unique (pixel, key); order them per pixel by their nearest hit
+    order = np.lexsort((t, key, pixel))
+    p_s, k_s = pixel[order], key[order]
+    first = np.ones(order.size, bool)
+    first[1:] = (p_s[1:] != p_s[:-1]) | (k_s[1:] != k_s[:-1])
+    group_sorted = np.cumsum(first) - 1
+    group = np.empty_like(group_sorted)
+    group[order] = group_sorted
+    g_pixel = p_s[first]
+    g_tmin = t[order][first]
+    g_count = np.bincount(group, minlength=g_pixel.size)
+    rank_order = np.lexsort((g_tmin, g_pixel))
+    pix_sorted = g_pixel[rank_order]
+    start = np.ones(pix_sorted.size, bool)
+    start[1:] = pix_sorted[1:] != pix_sorted[:-1]
+    first_idx = np.maximum.accumulate(np.where(start, np.arange(pix_sorted.size), 0))
+    g_rank = np.empty(g_pixel.size, np.int64)
+    g_rank[rank_order] = np.arange(pix_sorted.size) - first_idx
+    keep = g_rank < max_layers
+    new_id = np.full(g_pixel.size, -1, np.int64)
+    new_id[keep] = np.arange(int(keep.sum()))
+    # representative: the sub-ray of each surface nearest the pixel centre
+    d2 = ((off[..., 0] - 0.5) ** 2 + (off[..., 1] - 0.5) ** 2).ravel()[ray]
+    rep_order = np.lexsort((d2, group))
+    rep = rep_order[np.r_[True, group[rep_order][1:] != group[rep_order][:-1]]]  # one entry per group
+    rep = rep[keep[group[rep]]]
+    rep = rep[np.argsort(new_id[group[rep]])]
+    centre, c_origin, c_dir = _on_centre_ray(rs, cam, xc, yc, pixel[rep], entry, rep, origins[ray[rep]],
+                                             dirs[ray[rep]])
+    e_keep = keep[group]
+    return Surfaces(
+        pixel=g_pixel[keep], layer=g_rank[keep], alpha=g_count[keep] / float(spp), centre=centre,
+        entry_surface=new_id[group[e_keep]], entry_ray=ray[e_keep],
+        entry_hits=Hits(entry.t[e_keep], entry.item[e_keep], entry.prim[e_keep], entry.bary[e_keep]),
+        entry_origin=origins[ray[e_keep]], entry_dir=dirs[ray[e_keep]], centre_origin=c_origin, centre_dir=c_dir,
+    )
+
+
+def _on_centre_ray(rs: RayScene, cam, xc, yc, pixel, entry: Hits, rep, origins, dirs):
+    """Geometry of the surfaces whose representative hits are entries ``rep`` (module docstring):
+    (Hits, ray origins (m, 3), ray directions (m, 3)), on the pixel-centre ray where it crosses
+    the representative's triangle, else the representative sub-ray's own hit."""
+    o, d = cam.world_rays(xc[pixel], yc[pixel])
+    item, prim, t_sub = entry.item[rep], entry.prim[rep], entry.t[rep]
+    t, bary = rs.refine(o, d, item, prim) if rep.size else (np.zeros(0), np.zeros((0, 2)))
+    u, v = bary[:, 0], bary[:, 1]
+    tol = BARY_TOLERANCE
+    ok = (np.isfinite(t) & (np.abs(t - t_sub) <= MAX_PLANE_STEP * np.abs(t_sub))
+          & (u >= -tol) & (v >= -tol) & (u + v <= 1.0 + tol))
+    t = np.where(ok, t, t_sub)
+    bary = np.where(ok[:, None], bary, entry.bary[rep])
+    return Hits(t, item, prim, bary), np.where(ok[:, None], o, origins), np.where(ok[:, None], d, dirs)
+
+
+def _no_surfaces() -> Surfaces:
+    z = np.zeros(0, np.int64)
+    empty = Hits(np.zeros(0), np.zeros(0, np.int32), np.zeros(0, np.int32), np.zeros((0, 2)))
+    e3 = np.zeros((0, 3))
+    return Surfaces(z, z, np.zeros(0), empty, z, z, empty, e3, e3, e3, e3)
