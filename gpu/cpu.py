@@ -447,12 +447,15 @@ def _shade_layer(flow, jac, nnf, ii, i_h, w, k, r, cx, cy, shadow_index, color, 
 
 @njit(inline="always")
 def _composite(flow, jac, nnf, ii, h, w, n_surface, cx, cy, shadow_index, color, albedo, irr, vis, depth, coverage,
-               alpha, light_w, lit, subpixel, kappa, ztol):
+               alpha, light_w, lit, subpixel, kappa, ztol, escape):
     """Pick and shade one pixel (module docstring, step 3): the candidates of the surface layers in
     the candidate order (key, then layer), composited front to back with alpha = the source texel's
     sub-pixel coverage until one is opaque. Returns (first layer, its source (-1, -1: none),
-    premultiplied r, g, b, coverage 1 - prod(1 - alpha)). With every alpha 1 this is the front
-    candidate's radiance alone, bit for bit."""
+    premultiplied r, g, b, coverage 1 - prod(1 - alpha)). What the candidates leave uncovered is
+    the environment where the pixel's root ray ``escape``s; otherwise it is a surface the LDI
+    does not hold here (undefined), and the composite is renormalised over the covered part
+    (coverage 1), as an undefined sample is left out of the aggregation. With every alpha 1
+    this is the front candidate's radiance alone, bit for bit."""
     first_k = -1
     first_r = -1
     prev_key = -_INF
@@ -493,6 +496,12 @@ def _composite(flow, jac, nnf, ii, h, w, n_surface, cx, cy, shadow_index, color,
             break
         prev_key = best_key
         prev_k = best_k
+    if trans > 0.0 and first_k >= 0 and not escape:
+        inv = 1.0 / (1.0 - trans)
+        c0 *= inv
+        c1 *= inv
+        c2 *= inv
+        trans = 0.0
     return first_k, first_r, c0, c1, c2, 1.0 - trans
 
 
@@ -510,7 +519,7 @@ def _shade(flow, jac, nnf, h, w, n_surface, shadow_index, color, albedo, irr, vi
             i = y * w + x
             best_k, best, c0, c1, c2, cov = _composite(flow, jac, nnf, i, h, w, n_surface, cx, cy, shadow_index,
                                                        color, albedo, irr, vis, depth, coverage, alpha, light_w,
-                                                       lit, subpixel, kappa, ztol)
+                                                       lit, subpixel, kappa, ztol, escapes[i])
             out_layer[i] = best_k
             out_src[i] = best
             out_defined[i] = escapes[i] if best < 0 else True

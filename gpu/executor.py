@@ -40,8 +40,10 @@ Conventions (both executors):
   texel has a coverage alpha in (0, 1] (:attr:`Prepared.alpha`; 1 for a one-ray-per-pixel
   LDI). A pixel shows its surface candidates in the candidate order composited front to back,
   ``rgb = sum_j T_j alpha_j c_j`` with ``T_j = prod_{i<j} (1 - alpha_i)``, until one is opaque;
-  its coverage is ``1 - prod_j (1 - alpha_j)`` (the rest is the environment). With every alpha
-  1 this is the front candidate alone, bit for bit.
+  its coverage is ``1 - prod_j (1 - alpha_j)``: the rest is the environment where the
+  pixel's root ray escapes, else a surface the LDI lacks there (undefined), and the composite is
+  renormalised over the covered part (coverage 1). With every alpha 1 this is the front
+  candidate alone, bit for bit.
 - **Aggregation** (§5.4): output o accumulates ``A[i, o] * rgb_i`` (premultiplied by the
   pixel's coverage), ``A[i, o]`` and ``A[i, o] * coverage_i`` over the samples where the pixel is defined (per channel for RGB
   weights; coverage with the channel mean): undefined samples are left out and the weights

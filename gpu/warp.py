@@ -609,7 +609,7 @@ def shade_tiles(active_list, new_slots, pool_nnf, cand, jac, n_tx, tile, h, w, n
                 j = (y - ty * tile) * tile + x - tx * tile
                 best_k, best, c0, c1, c2, cov = _composite(cand, jac, nnf_s, j, h, w, n_surface, cx, cy,
                                                            shadow_index, color, albedo, irr, vis, depth, coverage,
-                                                           alpha, light_w, lit, subpixel, kappa, ztol)
+                                                           alpha, light_w, lit, subpixel, kappa, ztol, escapes[i])
                 pool_pick[s, j, 0] = best_k
                 pool_pick[s, j, 1] = best
                 if best < 0:

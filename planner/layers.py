@@ -10,7 +10,9 @@ one, another object, or a depth jump over :data:`EDGE_DEPTH_JUMP`) is at most th
 relative screen motion between layers k - 1 and k at x over the flow model's pilot samples
 (the flow bounds of the plan, paper Eq. 2, grow from the same offsets), times
 :data:`MOTION_SLACK`, plus :data:`EDGE_SLACK_PX`, and that motion exceeds
-:data:`MIN_REVEAL_MOTION_PX` (layers that move together never uncover each other).
+:data:`MIN_REVEAL_MOTION_PX` (layers that move together never uncover each other). A texel behind a partly covered one
+(sub-pixel coverage alpha < 1, :mod:`planner.ldi_aa`) shows through it at every sample and
+counts as revealable too.
 
 The budget is the smallest L such that no layer at or behind L has more than
 :data:`REVEAL_FRACTION` of the frame's pixels revealable (at least one texel); layers are kept
@@ -66,7 +68,7 @@ class LayerChoice:
 
     def message(self) -> str:
         dropped = len(self.texels) - self.kept
-        tail = f", {dropped} dropped (nothing the samples can reveal)" if dropped else ""
+        tail = f", {dropped} dropped (nothing the samples can reveal or that shows through)" if dropped else ""
         return (f"layers: {self.kept} kept of {len(self.texels)} rendered (--layers {self.budget}){tail}; "
                 f"revealable texels per layer {self.revealable}")
 
@@ -88,13 +90,14 @@ def choose_layers(ldi: Ldi, model: FlowModel, budget: int, fraction: float = REV
     revealable, motion = [texels[0]], [0.0]
     for k in range(1, n):
         rel = _relative_motion(model, surface[k - 1], surface[k]) if surface[k] >= 0 and surface[k - 1] >= 0 else None
+        through = cov[k] & (ldi.alpha[k - 1] < 1.0)  # seen through a partly covered texel in front
         if rel is None:  # no flow for one of them: nothing known moves, keep what is covered
             revealable.append(texels[k])
             motion.append(float("inf"))
             continue
         reach = MOTION_SLACK * rel + EDGE_SLACK_PX
         dist = ndimage.distance_transform_edt(~_edges(ldi, k - 1))
-        revealable.append(int((cov[k] & (rel > MIN_REVEAL_MOTION_PX) & (dist <= reach)).sum()))
+        revealable.append(int((through | cov[k] & (rel > MIN_REVEAL_MOTION_PX) & (dist <= reach)).sum()))
         motion.append(float(rel[cov[k]].max(initial=0.0)))
     kept = 1
     for k in range(n - 1, 0, -1):

@@ -8,7 +8,14 @@ pixel are grouped into *surfaces*: the key of a hit is ``(object id, n)`` with n
 earlier hits of the same object on the same sub-ray (a closed object's front and back are two
 surfaces). A surface becomes one LDI texel of the pixel:
 
-- **coverage** ``alpha = (sub-rays that hit it) / spp`` in (0, 1];
+- **coverage** alpha in (0, 1], *conditional* on the surfaces in front: of the pixel's sub-rays
+  that no surface in front of it stops, the fraction that it stops (all of them when none is
+  left: a hidden surface covers the fraction of the pixel its sub-rays do). The executors'
+  front-to-back composite ``sum_j alpha_j c_j prod_{i<j} (1 - alpha_i)`` is then exactly the box
+  filter of the sub-rays' first hits at the root sample. (Plain coverage would composite the
+  back face of a closed object at its silhouette, hit by the same sub-rays as its front, a
+  second time.) A surface that only sub-rays already stopped in front reach, in a pixel some
+  sub-ray passes, is dropped;
 - **box-filtered** shading channels (colour, albedo, irradiance, visibility): the mean over the
   hits of its sub-rays;
 - **geometry** (depth, position, normal, triangle, barycentrics) and light visibility on the
@@ -122,7 +129,9 @@ def cluster_surfaces(rs: RayScene, cam, object_ids: np.ndarray, spp: int, max_la
     first_idx = np.maximum.accumulate(np.where(start, np.arange(pix_sorted.size), 0))
     g_rank = np.empty(g_pixel.size, np.int64)
     g_rank[rank_order] = np.arange(pix_sorted.size) - first_idx
-    keep = g_rank < max_layers
+    alpha, hidden = _conditional_coverage(pixel, ray, group, g_pixel, g_rank, g_count, n_px, spp)
+    g_rank = _without(hidden, g_pixel, g_rank, n_px)
+    keep = ~hidden & (g_rank < max_layers)
     new_id = np.full(g_pixel.size, -1, np.int64)
     new_id[keep] = np.arange(int(keep.sum()))
     # representative: the sub-ray of each surface nearest the pixel centre
@@ -135,11 +144,37 @@ def cluster_surfaces(rs: RayScene, cam, object_ids: np.ndarray, spp: int, max_la
                                              dirs[ray[rep]])
     e_keep = keep[group]
     return Surfaces(
-        pixel=g_pixel[keep], layer=g_rank[keep], alpha=g_count[keep] / float(spp), centre=centre,
+        pixel=g_pixel[keep], layer=g_rank[keep], alpha=alpha[keep], centre=centre,
         entry_surface=new_id[group[e_keep]], entry_ray=ray[e_keep],
         entry_hits=Hits(entry.t[e_keep], entry.item[e_keep], entry.prim[e_keep], entry.bary[e_keep]),
         entry_origin=origins[ray[e_keep]], entry_dir=dirs[ray[e_keep]], centre_origin=c_origin, centre_dir=c_dir,
     )
+
+
+def _conditional_coverage(pixel, ray, group, g_pixel, g_rank, g_count, n_px: int, spp: int):
+    """(alpha (g,) float64, hidden (g,) bool) of every surface (module docstring): the fraction of
+    the pixel's sub-rays not stopped by a surface in front that this one stops; a surface that
+    only sub-rays stopped in front of it reach, in a pixel that some sub-ray passes, is hidden."""
+    n_rank = int(g_rank.max(initial=0)) + 1
+    first_rank = np.full(n_px * spp, n_rank, np.int64)
+    np.minimum.at(first_rank, ray, g_rank[group])
+    stopped = first_rank < n_rank
+    first = np.zeros((n_px, n_rank), np.int64)  # sub-rays whose first surface is (pixel, rank)
+    np.add.at(first, (np.nonzero(stopped)[0] // spp, first_rank[stopped]), 1)
+    before = np.cumsum(first, axis=1) - first
+    f, b = first[g_pixel, g_rank], before[g_pixel, g_rank]
+    left = spp - b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        alpha = np.where(left > 0, f / np.maximum(left, 1), g_count / float(spp))
+    return alpha, (left > 0) & (f == 0)
+
+
+def _without(dropped, g_pixel, g_rank, n_px: int):
+    """Ranks of the surfaces once the ``dropped`` ones are taken out of their pixels' order."""
+    n_rank = int(g_rank.max(initial=0)) + 1
+    d = np.zeros((n_px, n_rank), np.int64)
+    d[g_pixel[dropped], g_rank[dropped]] = 1
+    return g_rank - (np.cumsum(d, axis=1) - d)[g_pixel, g_rank]
 
 
 def _on_centre_ray(rs: RayScene, cam, xc, yc, pixel, entry: Hits, rep, origins, dirs):

@@ -50,7 +50,7 @@ class BakeSettings:
     outputs: str = "single"
     p: float = 1.0
     pilots: int = 12
-    layers: int = 8  # upper bound; the layers kept are chosen per shot (planner.layers)
+    layers: int = 4  # upper bound; the layers kept are chosen per shot (planner.layers)
     fstop: float | None = None
     focus_distance: float | None = None
     shading: str = "lit"

@@ -404,7 +404,8 @@ def _parser() -> argparse.ArgumentParser:
     flow = sub.add_parser("flow", help="root LDI + distribution-flow model as a plan layer (.usdc)")
     _shot_args(flow)
     _effect_args(flow)
-    flow.add_argument("--layers", type=_positive_int, default=4, help="most LDI layers (default 4)")
+    flow.add_argument("--layers", type=_positive_int, default=4,
+                      help="most LDI layers: an upper bound, the layers the shot needs are kept (default 4)")
     _ldi_spp_arg(flow)
     flow.add_argument("--pilots", type=int, default=12, help="pilot samples K besides s = 0, 1 to 256 (default 12)")
     flow.add_argument("--views", choices=("none", "stereo", "lightfield"), default="none",
@@ -486,7 +487,8 @@ def _bake_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--outputs", default="single", help="single | stereo | lightfield:NxM | upsample:K (comma list)")
     p.add_argument("--p", type=float, default=1.0, help="largest pixel motion per warp (default 1)")
     p.add_argument("--pilots", type=int, default=12, help="pilot samples K besides s = 0, 1 to 256 (default 12)")
-    p.add_argument("--layers", type=_positive_int, default=4, help="most LDI layers (default 4)")
+    p.add_argument("--layers", type=_positive_int, default=4,
+                   help="most LDI layers: an upper bound, the layers the shot needs are kept (default 4)")
     _ldi_spp_arg(p)
     p.add_argument("--tile", type=int, default=16, help="tile size in pixels, a power of two (default 16)")
     p.add_argument("--clusters", type=int, default=20, help="k-means tile clusters (default 20)")

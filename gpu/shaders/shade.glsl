@@ -1,7 +1,8 @@
 #version 430
 // Pick and shade (paper §5.3.2-5.3.3, gpu/cpu.py _shade) on the listed (updating) tiles: per output pixel the surface layers in
 // the candidate order (the z-test across sorted layers), composited front to back by their texels' sub-pixel
-// coverage (alpha, surf[.].w of the second vec4) until one is opaque; each at the sub-pixel
+// coverage (alpha, surf[.].w of the second vec4) until one is opaque (what they leave is the environment where
+// the root ray escapes, else undefined: the composite is renormalised); each at the sub-pixel
 // source r + J^-1 (x - q) (offset clamped to +-1 px, bilinear over the 2x2 texels of the same
 // layer that are covered and within ZTOL_D relative depth, weights renormalised); lit: the LDI
 // colour plus albedo/pi * sum_l E_l (w_l V'_l - V_l), V'_l through the shadow layer's NNF.
@@ -170,6 +171,10 @@ void main() {
         if (trans <= 0.0LF) break;
         prev_key = best_key;
         prev_k = best_k;
+    }
+    if (trans > 0.0LF && first_k >= 0 && escapes[i] == 0) {  // the rest is undefined: renormalise
+        col *= 1.0LF / (1.0LF - trans);
+        trans = 0.0LF;
     }
     out_pick[i] = ivec2(first_k, first);
     if (first < 0) {

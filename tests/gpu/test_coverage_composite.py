@@ -3,6 +3,8 @@ partly covered front texel blends with what lies behind it, on the CPU and in GL
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from gpu.cpu import CpuExecutor
@@ -54,3 +56,16 @@ def test_gl_composites_coverage_as_the_cpu_does(gl_ctx):
     out_gl, out_cpu, _ = compare(gl_ctx, ldi, flow, plan)
     assert np.any((out_cpu["beauty"][..., 3] > 0.0) & (out_cpu["beauty"][..., 3] < 1.0)) or \
         np.any(np.abs(out_cpu["beauty"][16:32, 27:34, 0] - fg[16:32, 27:34, 0]) > 1e-3)
+
+
+def test_what_a_partly_covered_texel_leaves_is_undefined_where_the_ray_does_not_escape():
+    """The LDI kept one surface per ray (max_layers 1): behind the half-covered texel lies a
+    surface it does not hold, so the composite is renormalised over the covered half."""
+    ldi, bg, fg = _half_covered_square()
+    names = ("color", "depth", "position", "normal", "albedo", "object_id", "prim_id", "bary", "irradiance",
+             "visibility", "alpha")
+    ldi = dataclasses.replace(ldi, **{n: getattr(ldi, n)[:1] for n in names}, extra={"max_layers": 1})
+    flow, plan = _root_plan(ldi)
+    out = CpuExecutor().replay(ldi, flow, plan)["beauty"]
+    np.testing.assert_array_equal(out[16:32, 27, 3], 1.0)
+    np.testing.assert_allclose(out[16:32, 27, :3], fg[16:32, 27], atol=1e-6)

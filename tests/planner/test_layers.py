@@ -54,3 +54,11 @@ def test_a_static_shot_needs_one_layer_and_a_moving_far_plane_three():
     assert choice.kept == 3
     kept_ldi, kept_flow = keep_layers(ldi, flow, choice)
     assert kept_ldi is not ldi and kept_ldi.layer_count == 3 and kept_flow is flow
+
+
+def test_what_shows_through_a_partly_covered_texel_is_kept():
+    ldi, flow = _three_surfaces(square_motion_px=0.0, far_motion_px=0.0)
+    ldi.alpha = ldi.coverage.astype(np.float32)
+    ldi.alpha[0, 16:32, 31] = 0.5  # the square's right column is half covered: the plane shows through
+    choice = choose_layers(ldi, flow, budget=8)
+    assert choice.kept == 2 and choice.revealable[1] == 16

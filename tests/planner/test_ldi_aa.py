@@ -70,3 +70,22 @@ def test_the_same_seed_gives_the_same_ldi():
     b = render_ldi(_edge_scene(16.3), W, H, shading="albedo", spp=4, seed=3)
     np.testing.assert_array_equal(a.alpha, b.alpha)
     np.testing.assert_array_equal(a.color, b.color)
+
+
+def test_the_back_of_a_closed_object_at_its_silhouette_is_not_composited_twice():
+    """A box (depth 5..7) whose right side halves column 16 over a plane: the sub-rays that hit
+    its front also hit its back, so the back face there is hidden and the plane is next, with
+    the remaining half of the pixel (conditional coverage 1)."""
+    x_edge = -1.8 + 16.5 * PIXEL
+    lo = np.array([-3.0, -3.0, 3.0])
+    hi = np.array([x_edge, 3.0, 5.0])
+    corners = np.array([[(hi if (i >> a) & 1 else lo)[a] for a in range(3)] for i in range(8)])
+    faces = [[0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], [0, 1, 4], [1, 5, 4], [2, 6, 3], [3, 6, 7],
+             [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5]]
+    box = mesh_item(corners, faces, 0, (1.0, 0.0, 0.0))
+    bg = mesh_item(*_quad(-9.0, 9.0, -9.0, 9.0, 0.0), 1, (0.2, 0.2, 0.2))
+    ldi = render_ldi(snapshot([box, bg], look_down_z(10.0)), W, H, max_layers=4, shading="albedo", spp=16)
+    row = H // 2
+    assert ldi.layer_count == 3 and list(ldi.object_id[:, row, 16]) == [0, 1, -1]
+    assert ldi.alpha[0, row, 16] == pytest.approx(0.5, abs=1.0 / 16) and ldi.alpha[1, row, 16] == 1.0
+    assert list(ldi.object_id[:3, row, 10]) == [0, 0, 1]  # inside: the back face is kept (hidden, revealable)

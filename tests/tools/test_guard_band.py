@@ -147,8 +147,8 @@ def test_a_shot_without_effects_has_no_band_and_the_same_ldi(tmp_path):
     shot = Shot.open(scene)
     effects = resolve_effects(shot, shot.camera, shot.frame, "auto", "albedo")
     plain = render_ldi(shot.snapshot(effects.root_time), 32, 32, 4, "albedo", shot.frame)
-    for name in ("color", "depth", "position", "normal", "object_id", "bary"):
-        np.testing.assert_array_equal(getattr(ldi, name), getattr(plain, name))
+    for name in ("color", "depth", "position", "normal", "object_id", "bary"):  # the layers the shot keeps
+        np.testing.assert_array_equal(getattr(ldi, name), getattr(plain, name)[:ldi.layer_count])
     assert ldi.camera.horizontal_aperture == plain.camera.horizontal_aperture  # the camera itself
 
 
