@@ -29,6 +29,22 @@ surfaces). A surface becomes one LDI texel of the pixel:
 Surfaces are ordered front to back by their nearest hit and the first ``max_layers`` kept. The
 executors composite a pixel's layers front to back with alpha = coverage (:mod:`gpu.cpu`), so a
 partly covered silhouette texel blends with what lies behind it.
+
+Measured (2 busy cores, CPU executor, SSIM / PSNR against ``minwarp reference`` at 64 spp; wall
+times are noisy, several developers share the machine):
+
+=================================================  ===========================  ===========================
+shot                                               ``--ldi-spp 1`` (paper)      ``--ldi-spp 4``
+=================================================  ===========================  ===========================
+Bouncing Cubes, lit 128², mb + soft shadows        .9736 / 30.81 dB, 268 s      .9741 / 31.58 dB, 535 s
+StandardShaderBall, albedo 256², f/2.8, focus 23   .9886 / 45.27 dB, 308 s      .9867 / 44.46 dB, 364 s
+slanted in-focus edge, albedo 48x32 (tests)        mean edge error e            < 0.4 e with 16 rays
+=================================================  ===========================  ===========================
+
+So the default stays 1 (``tools.cli.DEFAULT_LDI_SPP``): sub-pixel rays pay where silhouettes
+are sharp (in focus, short motion), not under a wide blur (a guess, not verified: the extra
+surfaces they add per pixel compete with the deep layers for the layer budget). Not measured for lack of time: a
+2x supersampled LDI reconstructed in aggregation (the issue's other option).
 """
 
 from __future__ import annotations

@@ -472,8 +472,10 @@ def _shot_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--output", type=Path, required=True, metavar="PATH", help="output file")
 
 
-#: sub-pixel rays per LDI texel by default (planner.ldi_aa; measured in its module docstring)
-DEFAULT_LDI_SPP = 4
+#: sub-pixel rays per LDI pixel by default: 1, the paper's LDI (planner.ldi_aa's docstring has the
+#: measurements: 4 helps in-focus silhouettes and Bouncing Cubes' PSNR but costs time and, with a
+#: blur of >= 8 px, StandardShaderBall some SSIM, so it is asked for, not the default)
+DEFAULT_LDI_SPP = 1
 
 
 def _ldi_spp_arg(p: argparse.ArgumentParser) -> None:
