@@ -473,7 +473,7 @@ def _shot_args(p: argparse.ArgumentParser) -> None:
 
 
 #: sub-pixel rays per LDI pixel by default: 1, the paper's LDI (planner.ldi_aa's docstring has the
-#: measurements: 4 helps in-focus silhouettes and Bouncing Cubes' PSNR but costs time and, with a
+#: measurements: 4 helps in-focus silhouettes, Garden and Bouncing Cubes, but costs time and, with a
 #: blur of >= 8 px, StandardShaderBall some SSIM, so it is asked for, not the default)
 DEFAULT_LDI_SPP = 1
 
