@@ -38,12 +38,15 @@ shot                                               ``--ldi-spp 1`` (paper)      
 =================================================  ===========================  ===========================
 Bouncing Cubes, lit 128², mb + soft shadows        .9736 / 30.81 dB, 268 s      .9741 / 31.58 dB, 535 s
 Garden, lit 128², dof                              .9601 / 31.60 dB, 8.1 s      .9676 / 34.20 dB, 11.4 s
+Dancing Dummies, lit 128², mb                      .9344 / 26.70 dB, 2.0 s      .9767 / 32.07 dB, 3.0 s
+Space Station, lit 128², mb + dof                  .9837 / 32.67 dB, 12.7 s     .9813 / 32.44 dB, 10.3 s
 StandardShaderBall, albedo 256², f/2.8, focus 23   .9886 / 45.27 dB, 308 s      .9867 / 44.46 dB, 364 s
 slanted in-focus edge, albedo 48x32 (tests)        mean edge error e            < 0.4 e with 16 rays
 =================================================  ===========================  ===========================
 
-The default stays 1 (``tools.cli.DEFAULT_LDI_SPP``): 4 rays pay on the example shots measured
-(Garden +2.6 dB for 1.4x the time) but not on StandardShaderBall, a real scene with up to 15
+The default stays 1 (``tools.cli.DEFAULT_LDI_SPP``): 4 rays pay on three example shots
+(Dancing Dummies +5.4 dB, Garden +2.6 dB for 1.4x the time) but lower Space Station's SSIM
+below its target and StandardShaderBall's, a real scene with up to 15
 surfaces per ray under a >= 8 px blur (a guess, not verified: the extra surfaces the sub-rays
 add per pixel compete with the deep layers for the layer budget). Not measured for lack of time: a
 2x supersampled LDI reconstructed in aggregation (the issue's other option).
