@@ -68,13 +68,13 @@ class OptimumPass:
         root_f, valid_f = flat(scene.root), flat(scene.valid)
         weights_f = offsets_for_kernels(scene.weights).reshape(n_f, n_px, -1)
         ldi_f = [flat(a) for a in (scene.color, scene.albedo, scene.irradiance, scene.visibility,
-                                   scene.depth, scene.coverage)]
+                                   scene.depth, scene.coverage, scene.alpha)]
         flow_f = np.empty((n_f, n_px, 3), np.float32)
         jac = np.zeros((n_f, n_px, 4), np.float32)  # unused: the sub-pixel fetch is off
         nnf = np.empty((n_f, n_px), np.int32)
         rgb = np.empty((n_px, 3), np.float32)
         defined = np.empty(n_px, np.bool_)
-        covered = np.empty(n_px, np.bool_)
+        covered = np.empty(n_px, np.float32)
         layer = np.empty(n_px, np.int32)
         src = np.empty(n_px, np.int32)
         n_o = plan.n_outputs
