@@ -126,6 +126,8 @@ def read_levels(prim, n_s: int, where: str) -> dict:
     if value is None:
         return {}
     what = f"{where}: {prim.GetPath()} customData {LEVELS_KEY}"
+    if not isinstance(value, dict) or not set(value) <= {"tolerance", "levelP", "sampleLevel"}:
+        raise MinwarpError(f"{what} is {value!r}, not tolerance, levelP and sampleLevel: the file is corrupt")
     try:
         tolerance = float(value.get("tolerance", 0.0))
         level_p = np.asarray(value["levelP"], np.float64) if "levelP" in value else None

@@ -536,6 +536,10 @@ def _check_digest(path, plan, model) -> None:
     if ours is not None and (not isinstance(ours, dict) or not set(ours) <= {"contentId", "digest", "levels"}):
         raise MinwarpError(f"{path}: {plan.GetPath()} customData 'minwarp' is {ours!r}, not a content id and "
                            f"digest: the file is corrupt")
+    stray = sorted(set(plan.GetCustomData()) & {"contentId", "digest", "levels"})
+    if stray:  # minwarp's keys outside its dictionary: a moved brace, which would drop the digest silently
+        raise MinwarpError(f"{path}: {plan.GetPath()} customData has {', '.join(stray)} outside the 'minwarp' "
+                           f"dictionary: the file is corrupt")
     stored = plan.GetCustomDataByKey(DIGEST)
     if stored is not None and stored != values_digest(plan, model):
         raise MinwarpError(f"{path}: the layer's values do not match its digest ({DIGEST}): the file is corrupt "
