@@ -10,7 +10,9 @@ Order of precedence (as a Hydra renderer reads the stage):
    texture coordinates) ``primvars:displayColor`` at any interpolation;
 3. otherwise neutral grey 0.18.
 
-Authored colours are taken as scene-linear. ``GeomSubset`` material bindings (family
+Authored colours are taken as scene-linear Rec.709; textures are converted to it from their
+colour space (:mod:`usd_plugin.textures`: ``sourceColorSpace``, the file attribute's
+``colorSpace``, the file's metadata and name, through OCIO). ``GeomSubset`` material bindings (family
 ``materialBind``) give per-face colours; a texture applies to the whole item only when every
 face uses it (otherwise its mean colour is used per face, with a warning).
 """
@@ -48,7 +50,9 @@ class _TextureSpec:
     shader: str
     asset: str  # as authored
     resolved: str  # '' when the resolver did not find it
-    color_space: str
+    color_space: str  # inputs:sourceColorSpace
+    asset_space: str  # colorSpace metadata of the file attribute ('' when none)
+    inherited_space: str  # UsdColorSpaceAPI space of an ancestor ('' when none)
     st_primvar: str | None
     st_transform: tuple | None  # (scale (2,), rotation degrees, translation (2,))
     channel: str  # 'rgb', 'r', 'g', 'b', 'a'
@@ -75,6 +79,17 @@ def _source(inp: UsdShade.Input):
         if UsdShade.Output.IsOutput(attr):
             return UsdShade.Shader(attr.GetPrim()), UsdShade.Output(attr).GetBaseName()
     return None
+
+
+def _color_spaces(inp: UsdShade.Input) -> tuple[str, str]:
+    """(``colorSpace`` metadata of the attribute that gives ``inp`` its value, the space it
+    inherits through ``UsdColorSpaceAPI``); '' where there is none."""
+    if not inp:
+        return "", ""
+    attrs = [a for a in inp.GetValueProducingAttributes() if UsdShade.Input.IsInput(a)] or [inp.GetAttr()]
+    attr = attrs[0]
+    own = str(attr.GetColorSpace() or "") if attr.HasColorSpace() else ""
+    return own, str(Usd.ColorSpaceAPI.ComputeColorSpaceName(attr, None) or "") if not own else ""
 
 
 def _shader_id(shader: UsdShade.Shader) -> str:
@@ -164,6 +179,7 @@ class MaterialReader:
 
     def _texture_spec(self, tex: UsdShade.Shader, output: str) -> _TextureSpec:
         asset = _value(tex.GetInput("file"))
+        asset_space, inherited_space = _color_spaces(tex.GetInput("file"))
         authored = asset.path if isinstance(asset, Sdf.AssetPath) else str(asset or "")
         resolved = asset.resolvedPath if isinstance(asset, Sdf.AssetPath) else ""
         st, transform = self._st_source(tex)
@@ -177,6 +193,8 @@ class MaterialReader:
             asset=authored,
             resolved=resolved,
             color_space=str(_value(tex.GetInput("sourceColorSpace")) or "auto"),
+            asset_space=asset_space,
+            inherited_space=inherited_space,
             st_primvar=st,
             st_transform=transform,
             channel=output,
@@ -209,10 +227,13 @@ class MaterialReader:
         if "<UDIM>" in spec.asset:
             self._warn(f"texture {spec.asset!r} of {spec.shader}: UDIM is not supported")
             return None
-        image = self._textures.image(spec.resolved, spec.color_space)
-        if isinstance(image, str):
-            self._missing_asset(f"texture file {spec.resolved} of {spec.shader} cannot be read ({image})")
+        decoded = self._textures.image(spec.resolved, spec.color_space, spec.asset_space, spec.inherited_space)
+        if isinstance(decoded, str):
+            self._missing_asset(f"texture file {spec.resolved} of {spec.shader} cannot be read ({decoded})")
             return None
+        for line in decoded.warnings:
+            self._warn(line)
+        image = decoded.image
         uvs = corners(spec.st_primvar) if spec.st_primvar else None
         if uvs is None or uvs.shape[2] < 2:
             self._warn(f"{prim.GetPath()}: no texture coordinates {spec.st_primvar!r} for "

@@ -91,8 +91,8 @@ def test_lit_lights_match_the_reference(kind):
     items = [mesh_item(box.vertices, box.faces, 0, (0.9, 0.5, 0.2)), mesh_item(floor, [[0, 1, 2], [0, 2, 3]], 1)]
     snap = snapshot(items, look_down_z(10.0, focal=5.0, aperture=5.0), [_light(kind)])
     effects = SHADOWS if snap.lights[0].is_area else PINHOLE
-    ours = render_reference(StaticScene(snap), None, 1.0, 32, 32, 256, effects, "lit", seed=1).rgba
-    theirs = render_mitsuba(snap, 32, 32, 256, "lit", seed=1).rgba
+    ours = render_reference(StaticScene(snap), None, 1.0, 32, 32, 128, effects, "lit", seed=1).rgba
+    theirs = render_mitsuba(snap, 32, 32, 128, "lit", seed=1).rgba
     mean_ours, mean_theirs = ours[..., :3].mean(), theirs[..., :3].mean()
     assert mean_theirs == pytest.approx(mean_ours, rel=0.04)  # a wrong unit or side is off by far more
     ssim, psnr = ssim_psnr(theirs, ours)

@@ -8,7 +8,11 @@ import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
 
 from tests.usd_plugin.stages import add_camera, add_mesh, add_quad, item_by_path, new_stage, scene_of
-from usd_plugin.textures import srgb_to_linear
+
+
+def srgb_to_linear(x):
+    """The sRGB EOTF (IEC 61966-2-1) on encoded values in [0, 1]."""
+    return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
 
 TWO_QUADS = dict(points=[(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0), (2, 0, 0), (2, 1, 0)],
                  counts=[4, 4], indices=[0, 1, 2, 3, 1, 4, 5, 2])
@@ -143,8 +147,8 @@ def test_8_bit_texture_is_decoded_by_source_color_space(tmp_path, color_space, s
     if srgb:
         expected = srgb_to_linear(expected)
     assert item.texture.image.shape == (2, 2, 3) and item.texture.image.dtype == np.float32
-    assert np.allclose(item.texture.image, expected, atol=1e-6)
-    assert item.texture.image[0, 0, 1] == pytest.approx(expected[0, 0, 1])  # row 0 = file top
+    assert np.allclose(item.texture.image, expected, atol=5e-5)  # OCIO's sRGB curve: within 3e-5
+    assert item.texture.image[0, 0, 1] == pytest.approx(expected[0, 0, 1], abs=5e-5)  # row 0 = file top
     assert (item.texture.wrap_s, item.texture.wrap_t) == ("clamp", "repeat")
     assert np.allclose(item.texture.scale, 2) and np.allclose(item.texture.bias, (0.1, 0, 0))
     assert np.allclose(item.corner_uvs, [[[0, 0], [1, 0], [1, 1]], [[0, 0], [1, 1], [0, 1]]])
