@@ -19,10 +19,11 @@ What is mapped (a snapshot is world space, scene units; colours scene-linear Rec
   ``bias`` applied to its texels (bilinear filtering commutes with them), ``black`` wrapping as
   a one-texel border of ``bias`` clamped.
 - mode ``albedo``: radiance = albedo: every mesh is black and an ``area`` emitter of its albedo,
-  each triangle wound to face the lens centre (an area emitter emits on its front side; only a
-  triangle whose plane cuts the aperture can be seen from its back), the ``path`` integrator
-  with ``max_depth = 1`` (10x faster here than the ``aov`` integrator's ``albedo``, which
-  evaluates the same textures).
+  each triangle wound to face the lens centre (an area emitter emits on its front side), the
+  ``path`` integrator with ``max_depth = 1`` (10x faster here than the ``aov`` integrator's
+  ``albedo``, which evaluates the same textures). Where the plane of a triangle passes through
+  the aperture (:func:`cuts_aperture`), part of the lens sees its back: a second render with
+  every winding reversed and the same seed (the same rays) adds the back sides.
 - mode ``lit``: the ``path`` integrator with ``max_depth = 2`` (direct light only, as
   :func:`planner.shading.shade`; no interreflection) and ``hide_emitters``, over the lights
   :func:`planner.shading.shaded_lights` shades with: rect / disk / sphere → an ``area`` emitter
@@ -87,14 +88,36 @@ def render_mitsuba(snapshot: SceneSnapshot, width: int, height: int, spp: int, m
     scene = mi.load_dict(scene_dict(snapshot, width, height, spp, mode, warnings))
     start = _time.perf_counter()
     out = np.asarray(mi.render(scene, seed=seed, spp=spp), dtype=np.float32)
+    if mode == "albedo" and cuts_aperture(snapshot):
+        # the back sides: the same rays (same seed) see each triangle's other side emit
+        back = mi.load_dict(scene_dict(snapshot, width, height, spp, mode, [], back=True))
+        out[..., :3] += np.asarray(mi.render(back, seed=seed, spp=spp), dtype=np.float32)[..., :3]
     seconds = _time.perf_counter() - start
     return MitsubaResult(np.ascontiguousarray(out[..., :4]), spp, seconds, tuple(warnings))
 
 
+def cuts_aperture(snapshot: SceneSnapshot) -> bool:
+    """Whether the plane of some triangle passes within the lens radius of the lens centre, so
+    that parts of the aperture see its back (albedo mode then renders the back sides too)."""
+    radius = snapshot.camera.lens_radius
+    if radius <= 0.0:
+        return False
+    eye = np.asarray(snapshot.camera.world_from_camera, np.float64)[:3, 3]
+    for item in snapshot.meshes:
+        p = np.asarray(item.points, np.float64)[item.triangles]
+        n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+        length = np.linalg.norm(n, axis=1)
+        dist = np.abs(np.einsum("ij,ij->i", n, eye - p[:, 0])) / np.where(length > 0.0, length, 1.0)
+        if np.any((dist < radius) & (length > 0.0)):
+            return True
+    return False
+
+
 def scene_dict(snapshot: SceneSnapshot, width: int, height: int, spp: int, mode: str,
-               warnings: list[str] | None = None) -> dict:
+               warnings: list[str] | None = None, back: bool = False) -> dict:
     """The ``mi.load_dict`` description of ``snapshot`` (module doc); ``warnings`` collects what
-    could not be mapped exactly (one line each)."""
+    could not be mapped exactly (one line each). ``back`` (albedo mode): every triangle wound
+    to face away from the lens centre (:func:`cuts_aperture`)."""
     mi = mitsuba()
     said = warnings if warnings is not None else []
     scene: dict = {"type": "scene", "sensor": sensor_dict(snapshot.camera, width, height, spp)}
@@ -109,7 +132,7 @@ def scene_dict(snapshot: SceneSnapshot, width: int, height: int, spp: int, mode:
     bitmaps: dict[int, object] = {}
     for k, item in enumerate(snapshot.meshes):
         if item.triangle_count:
-            scene[f"mesh{k}"] = _mesh(mi, f"mesh{k}", item, bitmaps, said, emit_towards=eye)
+            scene[f"mesh{k}"] = _mesh(mi, f"mesh{k}", item, bitmaps, said, emit_towards=eye, back=back)
     return scene
 
 
@@ -177,17 +200,19 @@ def light_dict(light: Light) -> dict:
     raise ValueError(f"{light.prim_path}: {light.kind} lights are not mapped to Mitsuba")
 
 
-def _mesh(mi, name: str, item: MeshItem, bitmaps: dict, warnings: list[str], emit_towards=None):
+def _mesh(mi, name: str, item: MeshItem, bitmaps: dict, warnings: list[str], emit_towards=None,
+          back: bool = False):
     """A Mitsuba mesh of one render item, vertices unshared: two-sided diffuse albedo, or, with
     ``emit_towards`` (a (3,) world point), black and emitting radiance = albedo, each triangle
-    wound to face that point (an area emitter emits on its front side only)."""
+    wound to face that point (an area emitter emits on its front side only), or away from it
+    with ``back``."""
     m = item.triangle_count
     rows = np.arange(m)[:, None]
     order = np.broadcast_to(np.arange(3), (m, 3))
     if emit_towards is not None:
         p = np.asarray(item.points, np.float64)[item.triangles]
         n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
-        away = np.einsum("ij,ij->i", n, np.asarray(emit_towards, np.float64) - p[:, 0]) < 0.0
+        away = (np.einsum("ij,ij->i", n, np.asarray(emit_towards, np.float64) - p[:, 0]) < 0.0) != back
         order = np.where(away[:, None], [0, 2, 1], [0, 1, 2])
     textured = item.texture is not None and item.corner_uvs is not None
     colors = np.asarray(item.corner_colors, np.float32)[rows, order].reshape(-1, 3)

@@ -97,3 +97,17 @@ def test_lit_lights_match_the_reference(kind):
     assert mean_theirs == pytest.approx(mean_ours, rel=0.04)  # a wrong unit or side is off by far more
     ssim, psnr = ssim_psnr(theirs, ours)
     assert ssim >= 0.97 and psnr >= 35.0, (ssim, psnr)
+
+
+def test_a_plane_through_the_aperture_is_seen_from_both_sides():
+    # a thin board edge-on to the lens centre: the upper half of the lens sees its top, the lower
+    # half its bottom (albedo mode adds a second, back-side pass)
+    cam = look_down_z(10.0, focal=5.0, aperture=4.0, f_stop=2.0, focus=6.0)  # lens radius 1.25
+    board = mesh_item([[-2, 0, 6], [2, 0, 6], [2, 0, 2], [-2, 0, 2]], [[0, 1, 2], [0, 2, 3]], 0, (0.9, 0.4, 0.1))
+    wall = mesh_item([[-9, -9, -4], [9, -9, -4], [9, 9, -4], [-9, 9, -4]], [[0, 1, 2], [0, 2, 3]], 1, (0.2, 0.3, 0.5))
+    snap = snapshot([board, wall], cam)
+    dof = Effects(True, False, False, (1.0, 1.0))
+    ours = render_reference(StaticScene(snap), None, 1.0, 32, 32, 128, dof, "albedo", seed=1).rgba
+    theirs = render_mitsuba(snap, 32, 32, 128, "albedo", seed=1).rgba
+    ssim, psnr = ssim_psnr(theirs, ours)
+    assert ssim >= 0.97 and psnr >= 35.0, (ssim, psnr)
