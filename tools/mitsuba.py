@@ -52,8 +52,8 @@ from usd_plugin.snapshot import CameraState, Light, MeshItem, SceneSnapshot, Tex
 
 MODES = ("albedo", "lit")
 VARIANT = "scalar_rgb"
-#: Mitsuba wrap mode of each UsdUVTexture wrap token ('black' is emulated with a border)
 _BLACK = {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}}
+#: Mitsuba wrap mode of each UsdUVTexture wrap token ('black' is emulated with a border)
 _WRAP = {"repeat": "repeat", "mirror": "mirror", "clamp": "clamp", "black": "clamp"}
 
 
@@ -129,7 +129,7 @@ def scene_dict(snapshot: SceneSnapshot, width: int, height: int, spp: int, mode:
         scene["integrator"] = {"type": "path", "max_depth": 2, "hide_emitters": True}
         for k, light in enumerate(_lights(snapshot)):
             scene[f"light{k}"] = light_dict(light)
-    bitmaps: dict[int, object] = {}
+    bitmaps: dict[tuple, object] = {}
     for k, item in enumerate(snapshot.meshes):
         if item.triangle_count:
             scene[f"mesh{k}"] = _mesh(mi, f"mesh{k}", item, bitmaps, said, emit_towards=eye, back=back)
@@ -175,7 +175,6 @@ def light_dict(light: Light) -> dict:
     m = np.asarray(light.world_from_light, np.float64)
     rgb = {"type": "rgb", "value": np.asarray(light.radiance, np.float64).tolist()}
     flip = np.diag([1.0, -1.0, -1.0, 1.0])  # Mitsuba's rectangle / disk emit towards +Z, UsdLux's -Z
-    black = _BLACK
     if light.kind == "distant":
         d = -m[:3, 2] / np.linalg.norm(m[:3, 2])
         return {"type": "directional", "direction": d.tolist(), "irradiance": rgb}
@@ -184,11 +183,11 @@ def light_dict(light: Light) -> dict:
     if light.kind == "rect":
         local = np.diag([0.5 * light.width, 0.5 * light.height, 1.0, 1.0]) @ flip
         return {"type": "rectangle", "to_world": mi.ScalarTransform4f(m @ local),
-                "emitter": {"type": "area", "radiance": rgb}, "bsdf": black}
+                "emitter": {"type": "area", "radiance": rgb}, "bsdf": _BLACK}
     if light.kind == "disk":
         local = np.diag([light.radius, light.radius, 1.0, 1.0]) @ flip
         return {"type": "disk", "to_world": mi.ScalarTransform4f(m @ local),
-                "emitter": {"type": "area", "radiance": rgb}, "bsdf": black}
+                "emitter": {"type": "area", "radiance": rgb}, "bsdf": _BLACK}
     if light.kind == "sphere":
         radius = light.radius * float(np.cbrt(abs(np.linalg.det(m[:3, :3]))))
         if not light.is_area:
@@ -196,7 +195,7 @@ def light_dict(light: Light) -> dict:
             value = (np.asarray(light.radiance, np.float64) * power).tolist()
             return {"type": "point", "position": m[:3, 3].tolist(), "intensity": {"type": "rgb", "value": value}}
         return {"type": "sphere", "center": m[:3, 3].tolist(), "radius": radius,
-                "emitter": {"type": "area", "radiance": rgb}, "bsdf": black}
+                "emitter": {"type": "area", "radiance": rgb}, "bsdf": _BLACK}
     raise ValueError(f"{light.prim_path}: {light.kind} lights are not mapped to Mitsuba")
 
 
@@ -243,19 +242,20 @@ def _mesh(mi, name: str, item: MeshItem, bitmaps: dict, warnings: list[str], emi
 
 
 def _bitmap(mi, tex: Texture, bitmaps: dict, warnings: list[str]) -> dict:
-    """A ``bitmap`` texture of ``image * scale + bias`` (one Bitmap per distinct texture)."""
+    """A ``bitmap`` texture of ``image * scale + bias`` (one Bitmap per distinct image and mapping)."""
+    black = "black" in (tex.wrap_s, tex.wrap_t)
+    wrap = _WRAP[tex.wrap_s if tex.wrap_s != "black" else tex.wrap_t]
     if tex.wrap_s != tex.wrap_t and {tex.wrap_s, tex.wrap_t} != {"black", "clamp"}:
         warnings.append(f"texture {tex.path}: wrap {tex.wrap_s}/{tex.wrap_t} differs per axis; "
-                        f"Mitsuba uses {tex.wrap_s} for both")
-    key = id(tex)
+                        f"Mitsuba uses {wrap} for both")
+    key = (id(tex.image), tex.scale.tobytes(), tex.bias.tobytes(), black)
     if key not in bitmaps:
         img = np.asarray(tex.image, np.float32) * tex.scale + tex.bias
-        if "black" in (tex.wrap_s, tex.wrap_t):
+        if black:
             img = np.pad(img, ((1, 1), (1, 1), (0, 0)), mode="edge")
             img[0], img[-1], img[:, 0], img[:, -1] = tex.bias, tex.bias, tex.bias, tex.bias
         bitmaps[key] = mi.Bitmap(np.ascontiguousarray(img[::-1], dtype=np.float32))
-    return {"type": "bitmap", "bitmap": bitmaps[key], "raw": True, "filter_type": "bilinear",
-            "wrap_mode": _WRAP[tex.wrap_s if tex.wrap_s != "black" else tex.wrap_t]}
+    return {"type": "bitmap", "bitmap": bitmaps[key], "raw": True, "filter_type": "bilinear", "wrap_mode": wrap}
 
 
 def _texcoords(corner_uvs: np.ndarray, tex: Texture) -> np.ndarray:
