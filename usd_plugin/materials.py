@@ -266,7 +266,8 @@ class MaterialReader:
             got = self._texture(spec[1], prim, corners)
             if got is not None:
                 tex, uvs = got
-                mean = tex.image.reshape(-1, 3).mean(axis=0) * tex.scale + tex.bias
+                # summed in float64: float32 sums over a 2048^2 texture drift by 5 %
+                mean = tex.image.reshape(-1, 3).mean(axis=0, dtype=np.float64) * tex.scale + tex.bias
                 return _broadcast(mean, m), got
             if spec[2] is not None:
                 return _broadcast(spec[2], m), None

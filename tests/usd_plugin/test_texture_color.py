@@ -166,3 +166,14 @@ def test_reference_and_render_show_each_texture_in_rec709(tmp_path):
         img = read_rgba(tmp_path / name)
         for k, rgb in enumerate(expected):
             np.testing.assert_allclose(img[4, 8 * k + 4, :3], rgb, atol=2e-4, err_msg=f"{name} quad {k}")
+
+
+def test_mean_colour_of_a_large_texture_is_exact(tmp_path):
+    # the per-face colour of a textured item is the texture's mean: summed in float64, as float32
+    # sums of 1 M texels drift by percents
+    path = write_image(tmp_path / "big.exr", np.full((1024, 1024, 3), 0.6, np.float32), "half")
+    stage = new_stage()
+    add_camera(stage)
+    textured_quad(stage, "M", path)
+    item = item_by_path(scene_of(stage).snapshot(1.0), "/World/M")
+    np.testing.assert_allclose(item.corner_colors, np.float16(0.6), atol=1e-5)
