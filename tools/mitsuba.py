@@ -34,6 +34,8 @@ What is mapped (a snapshot is world space, scene units; colours scene-linear Rec
   already ``intensity 2^exposure colour`` (divided by the area under ``normalize``), in the
   snapshot's units: lengths stay scene units, so nothing is rescaled. Light shapes are black
   and, unlike in minwarp's shading, occlude the other lights' shadow rays.
+- mode ``gi``: as ``lit`` with ``max_depth = 2 + bounces`` and no Russian roulette
+  (:mod:`planner.gi`: ``bounces`` diffuse bounces, next-event estimation at each).
 
 Variant ``scalar_rgb``: ``llvm_ad_rgb`` aborts in this machine's libLLVM (DESIGN.md). Mitsuba
 has no motion blur: render several snapshots and average them. Precision: float32 throughout
@@ -50,7 +52,7 @@ import numpy as np
 
 from usd_plugin.snapshot import CameraState, Light, MeshItem, SceneSnapshot, Texture
 
-MODES = ("albedo", "lit")
+MODES = ("albedo", "lit", "gi")
 VARIANT = "scalar_rgb"
 _BLACK = {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}}
 #: Mitsuba wrap mode of each UsdUVTexture wrap token ('black' is emulated with a border)
@@ -77,15 +79,16 @@ def mitsuba():
 
 
 def render_mitsuba(snapshot: SceneSnapshot, width: int, height: int, spp: int, mode: str = "albedo",
-                   seed: int = 0) -> MitsubaResult:
-    """Render ``snapshot`` with ``spp`` samples per pixel (independent sampler) in ``mode``."""
+                   seed: int = 0, bounces: int = 3) -> MitsubaResult:
+    """Render ``snapshot`` with ``spp`` samples per pixel (independent sampler) in ``mode``
+    (``gi``: ``bounces`` indirect diffuse bounces)."""
     if mode not in MODES:
         raise ValueError(f"mode {mode!r}: not one of {MODES}")
     if spp < 1:
         raise ValueError("spp must be >= 1")
     mi = mitsuba()
     warnings: list[str] = []
-    scene = mi.load_dict(scene_dict(snapshot, width, height, spp, mode, warnings))
+    scene = mi.load_dict(scene_dict(snapshot, width, height, spp, mode, warnings, bounces))
     start = _time.perf_counter()
     out = np.asarray(mi.render(scene, seed=seed, spp=spp), dtype=np.float32)
     if mode == "albedo" and cuts_aperture(snapshot):
@@ -114,10 +117,11 @@ def cuts_aperture(snapshot: SceneSnapshot) -> bool:
 
 
 def scene_dict(snapshot: SceneSnapshot, width: int, height: int, spp: int, mode: str,
-               warnings: list[str] | None = None, back: bool = False) -> dict:
+               warnings: list[str] | None = None, bounces: int = 3, back: bool = False) -> dict:
     """The ``mi.load_dict`` description of ``snapshot`` (module doc); ``warnings`` collects what
-    could not be mapped exactly (one line each). ``back`` (albedo mode): every triangle wound
-    to face away from the lens centre (:func:`cuts_aperture`)."""
+    could not be mapped exactly (one line each). ``bounces``: indirect bounces in mode ``gi``;
+    ``back`` (albedo mode): every triangle wound to face away from the lens centre
+    (:func:`cuts_aperture`)."""
     mi = mitsuba()
     said = warnings if warnings is not None else []
     scene: dict = {"type": "scene", "sensor": sensor_dict(snapshot.camera, width, height, spp)}
@@ -126,7 +130,8 @@ def scene_dict(snapshot: SceneSnapshot, width: int, height: int, spp: int, mode:
         scene["integrator"] = {"type": "path", "max_depth": 1}
         eye = np.asarray(snapshot.camera.world_from_camera, np.float64)[:3, 3]
     else:
-        scene["integrator"] = {"type": "path", "max_depth": 2, "hide_emitters": True}
+        depth = 2 + (bounces if mode == "gi" else 0)  # gi: + one path vertex per indirect bounce
+        scene["integrator"] = {"type": "path", "max_depth": depth, "rr_depth": depth + 1, "hide_emitters": True}
         for k, light in enumerate(_lights(snapshot)):
             scene[f"light{k}"] = light_dict(light)
     bitmaps: dict[tuple, object] = {}
