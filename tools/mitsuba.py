@@ -19,10 +19,11 @@ What is mapped (a snapshot is world space, scene units; colours scene-linear Rec
   ``bias`` applied to its texels (bilinear filtering commutes with them), ``black`` wrapping as
   a one-texel border of ``bias`` clamped.
 - mode ``albedo``: radiance = albedo: every mesh is black and an ``area`` emitter of its albedo,
-  each triangle wound to face the lens centre (an area emitter emits on its front side; only a
-  triangle whose plane cuts the aperture can be seen from its back), the ``path`` integrator
-  with ``max_depth = 1`` (10x faster here than the ``aov`` integrator's ``albedo``, which
-  evaluates the same textures).
+  each triangle wound to face the lens centre (an area emitter emits on its front side), the
+  ``path`` integrator with ``max_depth = 1`` (10x faster here than the ``aov`` integrator's
+  ``albedo``, which evaluates the same textures). Where the plane of a triangle passes through
+  the aperture (:func:`cuts_aperture`), part of the lens sees its back: a second render with
+  every winding reversed and the same seed (the same rays) adds the back sides.
 - mode ``lit``: the ``path`` integrator with ``max_depth = 2`` (direct light only, as
   :func:`planner.shading.shade`; no interreflection) and ``hide_emitters``, over the lights
   :func:`planner.shading.shaded_lights` shades with: rect / disk / sphere → an ``area`` emitter
@@ -53,8 +54,8 @@ from usd_plugin.snapshot import CameraState, Light, MeshItem, SceneSnapshot, Tex
 
 MODES = ("albedo", "lit", "gi")
 VARIANT = "scalar_rgb"
-#: Mitsuba wrap mode of each UsdUVTexture wrap token ('black' is emulated with a border)
 _BLACK = {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}}
+#: Mitsuba wrap mode of each UsdUVTexture wrap token ('black' is emulated with a border)
 _WRAP = {"repeat": "repeat", "mirror": "mirror", "clamp": "clamp", "black": "clamp"}
 
 
@@ -90,14 +91,37 @@ def render_mitsuba(snapshot: SceneSnapshot, width: int, height: int, spp: int, m
     scene = mi.load_dict(scene_dict(snapshot, width, height, spp, mode, warnings, bounces))
     start = _time.perf_counter()
     out = np.asarray(mi.render(scene, seed=seed, spp=spp), dtype=np.float32)
+    if mode == "albedo" and cuts_aperture(snapshot):
+        # the back sides: the same rays (same seed) see each triangle's other side emit
+        back = mi.load_dict(scene_dict(snapshot, width, height, spp, mode, [], back=True))
+        out[..., :3] += np.asarray(mi.render(back, seed=seed, spp=spp), dtype=np.float32)[..., :3]
     seconds = _time.perf_counter() - start
     return MitsubaResult(np.ascontiguousarray(out[..., :4]), spp, seconds, tuple(warnings))
 
 
+def cuts_aperture(snapshot: SceneSnapshot) -> bool:
+    """Whether the plane of some triangle passes within the lens radius of the lens centre, so
+    that parts of the aperture see its back (albedo mode then renders the back sides too)."""
+    radius = snapshot.camera.lens_radius
+    if radius <= 0.0:
+        return False
+    eye = np.asarray(snapshot.camera.world_from_camera, np.float64)[:3, 3]
+    for item in snapshot.meshes:
+        p = np.asarray(item.points, np.float64)[item.triangles]
+        n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+        length = np.linalg.norm(n, axis=1)
+        dist = np.abs(np.einsum("ij,ij->i", n, eye - p[:, 0])) / np.where(length > 0.0, length, 1.0)
+        if np.any((dist < radius) & (length > 0.0)):
+            return True
+    return False
+
+
 def scene_dict(snapshot: SceneSnapshot, width: int, height: int, spp: int, mode: str,
-               warnings: list[str] | None = None, bounces: int = 3) -> dict:
+               warnings: list[str] | None = None, bounces: int = 3, back: bool = False) -> dict:
     """The ``mi.load_dict`` description of ``snapshot`` (module doc); ``warnings`` collects what
-    could not be mapped exactly (one line each)."""
+    could not be mapped exactly (one line each). ``bounces``: indirect bounces in mode ``gi``;
+    ``back`` (albedo mode): every triangle wound to face away from the lens centre
+    (:func:`cuts_aperture`)."""
     mi = mitsuba()
     said = warnings if warnings is not None else []
     scene: dict = {"type": "scene", "sensor": sensor_dict(snapshot.camera, width, height, spp)}
@@ -110,10 +134,10 @@ def scene_dict(snapshot: SceneSnapshot, width: int, height: int, spp: int, mode:
         scene["integrator"] = {"type": "path", "max_depth": depth, "rr_depth": depth + 1, "hide_emitters": True}
         for k, light in enumerate(_lights(snapshot)):
             scene[f"light{k}"] = light_dict(light)
-    bitmaps: dict[int, object] = {}
+    bitmaps: dict[tuple, object] = {}
     for k, item in enumerate(snapshot.meshes):
         if item.triangle_count:
-            scene[f"mesh{k}"] = _mesh(mi, f"mesh{k}", item, bitmaps, said, emit_towards=eye)
+            scene[f"mesh{k}"] = _mesh(mi, f"mesh{k}", item, bitmaps, said, emit_towards=eye, back=back)
     return scene
 
 
@@ -156,7 +180,6 @@ def light_dict(light: Light) -> dict:
     m = np.asarray(light.world_from_light, np.float64)
     rgb = {"type": "rgb", "value": np.asarray(light.radiance, np.float64).tolist()}
     flip = np.diag([1.0, -1.0, -1.0, 1.0])  # Mitsuba's rectangle / disk emit towards +Z, UsdLux's -Z
-    black = _BLACK
     if light.kind == "distant":
         d = -m[:3, 2] / np.linalg.norm(m[:3, 2])
         return {"type": "directional", "direction": d.tolist(), "irradiance": rgb}
@@ -165,11 +188,11 @@ def light_dict(light: Light) -> dict:
     if light.kind == "rect":
         local = np.diag([0.5 * light.width, 0.5 * light.height, 1.0, 1.0]) @ flip
         return {"type": "rectangle", "to_world": mi.ScalarTransform4f(m @ local),
-                "emitter": {"type": "area", "radiance": rgb}, "bsdf": black}
+                "emitter": {"type": "area", "radiance": rgb}, "bsdf": _BLACK}
     if light.kind == "disk":
         local = np.diag([light.radius, light.radius, 1.0, 1.0]) @ flip
         return {"type": "disk", "to_world": mi.ScalarTransform4f(m @ local),
-                "emitter": {"type": "area", "radiance": rgb}, "bsdf": black}
+                "emitter": {"type": "area", "radiance": rgb}, "bsdf": _BLACK}
     if light.kind == "sphere":
         radius = light.radius * float(np.cbrt(abs(np.linalg.det(m[:3, :3]))))
         if not light.is_area:
@@ -177,21 +200,23 @@ def light_dict(light: Light) -> dict:
             value = (np.asarray(light.radiance, np.float64) * power).tolist()
             return {"type": "point", "position": m[:3, 3].tolist(), "intensity": {"type": "rgb", "value": value}}
         return {"type": "sphere", "center": m[:3, 3].tolist(), "radius": radius,
-                "emitter": {"type": "area", "radiance": rgb}, "bsdf": black}
+                "emitter": {"type": "area", "radiance": rgb}, "bsdf": _BLACK}
     raise ValueError(f"{light.prim_path}: {light.kind} lights are not mapped to Mitsuba")
 
 
-def _mesh(mi, name: str, item: MeshItem, bitmaps: dict, warnings: list[str], emit_towards=None):
+def _mesh(mi, name: str, item: MeshItem, bitmaps: dict, warnings: list[str], emit_towards=None,
+          back: bool = False):
     """A Mitsuba mesh of one render item, vertices unshared: two-sided diffuse albedo, or, with
     ``emit_towards`` (a (3,) world point), black and emitting radiance = albedo, each triangle
-    wound to face that point (an area emitter emits on its front side only)."""
+    wound to face that point (an area emitter emits on its front side only), or away from it
+    with ``back``."""
     m = item.triangle_count
     rows = np.arange(m)[:, None]
     order = np.broadcast_to(np.arange(3), (m, 3))
     if emit_towards is not None:
         p = np.asarray(item.points, np.float64)[item.triangles]
         n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
-        away = np.einsum("ij,ij->i", n, np.asarray(emit_towards, np.float64) - p[:, 0]) < 0.0
+        away = (np.einsum("ij,ij->i", n, np.asarray(emit_towards, np.float64) - p[:, 0]) < 0.0) != back
         order = np.where(away[:, None], [0, 2, 1], [0, 1, 2])
     textured = item.texture is not None and item.corner_uvs is not None
     colors = np.asarray(item.corner_colors, np.float32)[rows, order].reshape(-1, 3)
@@ -222,19 +247,20 @@ def _mesh(mi, name: str, item: MeshItem, bitmaps: dict, warnings: list[str], emi
 
 
 def _bitmap(mi, tex: Texture, bitmaps: dict, warnings: list[str]) -> dict:
-    """A ``bitmap`` texture of ``image * scale + bias`` (one Bitmap per distinct texture)."""
+    """A ``bitmap`` texture of ``image * scale + bias`` (one Bitmap per distinct image and mapping)."""
+    black = "black" in (tex.wrap_s, tex.wrap_t)
+    wrap = _WRAP[tex.wrap_s if tex.wrap_s != "black" else tex.wrap_t]
     if tex.wrap_s != tex.wrap_t and {tex.wrap_s, tex.wrap_t} != {"black", "clamp"}:
         warnings.append(f"texture {tex.path}: wrap {tex.wrap_s}/{tex.wrap_t} differs per axis; "
-                        f"Mitsuba uses {tex.wrap_s} for both")
-    key = id(tex)
+                        f"Mitsuba uses {wrap} for both")
+    key = (id(tex.image), tex.scale.tobytes(), tex.bias.tobytes(), black)
     if key not in bitmaps:
         img = np.asarray(tex.image, np.float32) * tex.scale + tex.bias
-        if "black" in (tex.wrap_s, tex.wrap_t):
+        if black:
             img = np.pad(img, ((1, 1), (1, 1), (0, 0)), mode="edge")
             img[0], img[-1], img[:, 0], img[:, -1] = tex.bias, tex.bias, tex.bias, tex.bias
         bitmaps[key] = mi.Bitmap(np.ascontiguousarray(img[::-1], dtype=np.float32))
-    return {"type": "bitmap", "bitmap": bitmaps[key], "raw": True, "filter_type": "bilinear",
-            "wrap_mode": _WRAP[tex.wrap_s if tex.wrap_s != "black" else tex.wrap_t]}
+    return {"type": "bitmap", "bitmap": bitmaps[key], "raw": True, "filter_type": "bilinear", "wrap_mode": wrap}
 
 
 def _texcoords(corner_uvs: np.ndarray, tex: Texture) -> np.ndarray:
