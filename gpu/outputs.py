@@ -26,10 +26,16 @@ Layout
         (``view_u`` left to right, ``view_v`` bottom to top). The tiles are the sRGB previews
         of the views; the PNG carries ``minwarp:quilt = "<n>x<m>"`` and ``minwarp:quilt_order``.
     ``upsample`` (``frame_<j:04d>``) and any output with a ``frame`` param
-        A frame sequence, frame j numbered ``first_frame + j`` (1-based by default) with ``####``
-        padding (or as many digits as there are ``#``): ``BASE.0001.exr`` + ``BASE.0001.png``,
-        ... If ``path`` already holds a run of ``#``, the number replaces it there
-        (``shot_####.exr`` → ``shot_0001.exr``). Combined with views, each kind keeps its layout
+        A frame sequence. With the shot frame F known (``shot_frame``, what ``minwarp replay``
+        passes), frame j of K is the *sub-frame* ``F_<j + 1>``, the sub-frame number padded to
+        the digits of K: ``BASE.0012_1.exr`` ... ``BASE.0012_8.exr`` for ``upsample:8`` of frame
+        12. Names sort in time order (all of frame 12's sub-frames before frame 13's) and never
+        collide with another frame's files. Without a shot frame (hand-made plans), frame j is
+        numbered ``first_frame + j`` (1-based by default). The frame is padded to 4 digits, or to
+        the width of a frame token in ``path`` (``####``, one ``#`` per digit, ``%04d``, ``$F4``;
+        :mod:`flowschema.frames`), which it replaces there (``shot_####.exr`` →
+        ``shot_0012_1.exr``); a single output with a token in ``path`` gets the shot frame
+        (``shot.####.exr`` → ``shot.0012.exr``). Combined with views, each kind keeps its layout
         per frame: a stereo sequence is one multi-view EXR per frame (``BASE.0001.exr`` with
         views left / right, or ``BASE.stereo.0001.exr`` next to a single sequence); a light
         field sequence is one sequence per view name, ``BASE.view_<i>_<j>.0001.exr``, and a quilt
@@ -74,7 +80,7 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 
-from flowschema import atomic
+from flowschema import atomic, frames
 from flowschema.images import LINEAR_COLORSPACE, encode_exr, encode_png, preview_path, write_images
 from flowschema.plan import OutputSpec
 from usd_plugin.errors import MinwarpError
@@ -85,7 +91,6 @@ QUILT_ORDER = "row-major from the bottom-left tile: view (i, j) at column i, row
 
 _FRAME_RE = re.compile(r"^(?:(.*)_)?frame_(\d+)$")
 _VIEW_RE = re.compile(r"^view_(\d+)_(\d+)$")
-_HASHES = re.compile(r"#+")
 
 
 # ----------------------------------------------------------------------------- public API
@@ -93,7 +98,7 @@ _HASHES = re.compile(r"#+")
 
 def write_outputs(path, images: dict[str, np.ndarray], outputs: tuple[OutputSpec, ...],
                   metadata: dict | None = None, *, premultiplied: bool = False,
-                  first_frame: int = 1) -> list[Path]:
+                  first_frame: int = 1, shot_frame: int | None = None) -> list[Path]:
     """Write ``images`` in the layout of ``outputs`` (module doc); the files written, in order.
 
     Raises :class:`MinwarpError` for a missing image, a wrong shape, unknown kinds, an
@@ -109,7 +114,8 @@ def write_outputs(path, images: dict[str, np.ndarray], outputs: tuple[OutputSpec
     alpha = "premultiplied" if premultiplied else "straight"
     has_single = any(g[0] == "single" for g in groups)
     sequence = any(g[1] is not None for g in groups)
-    names = _Names(target, sequence, first_frame)
+    sub_width = len(str(1 + max((g[1] for g in groups if g[1] is not None), default=0)))
+    names = _Names(target, sequence, first_frame, shot_frame, sub_width)
 
     jobs: list[tuple[Path, object]] = []  # (final path, write(tmp) callable)
     for kind, frame, specs in groups:
@@ -196,10 +202,7 @@ def _check_path(path) -> Path:
     p = Path(path)
     if p.suffix.lower() != ".exr":
         raise MinwarpError(f"{p}: the output path must end in .exr")
-    if "#" in str(p.parent):
-        raise MinwarpError(f"{p}: '#' frame padding belongs in the file name, not the folder")
-    if len(_HASHES.findall(p.name)) > 1:
-        raise MinwarpError(f"{p}: more than one run of '#' in the file name")
+    frames.frame_path(p, 0)  # one frame token at most, and only in the file name
     if p.is_dir():
         raise MinwarpError(f"{p}: is a folder")
     for parent in p.parents:
@@ -326,31 +329,39 @@ def _meta_strings(metadata: dict | None) -> dict[str, str]:
 
 @dataclass
 class _Names:
-    """File names from the target: qualifier ``q`` (view / 'stereo' / 'quilt') and frame."""
+    """File names from the target: qualifier ``q`` (view / 'stereo' / 'quilt') and frame (module doc)."""
 
     target: Path
     sequence: bool
     first_frame: int
+    shot_frame: int | None
+    sub_width: int
 
     def file(self, q: str | None, frame: int | None, suffix: str) -> Path:
         name = self.target.name
         stem = name[: -len(self.target.suffix)]
-        hashes = _HASHES.search(stem)
-        if frame is None:
-            if hashes:
-                raise MinwarpError(f"{self.target}: '#' frame padding in the path, but the outputs are not a frame sequence")
+        token = frames.frame_token(stem)
+        if frame is None and (token is None or self.shot_frame is None):
+            if token:
+                raise MinwarpError(f"{self.target}: a frame token in the path, but the outputs are not a frame "
+                                   "sequence and the shot frame is unknown")
             return self.target.with_name(stem + (f".{q}" if q else "") + suffix)
-        if hashes is None:
+        if token is None:
             prefix, width, rest = stem + ".", 4, ""
         else:
-            prefix, width, rest = stem[: hashes.start()], hashes.end() - hashes.start(), stem[hashes.end():]
+            prefix, width, rest = stem[: token.start()], frames.token_width(token.group(0)), stem[token.end():]
         if q:
             sep = "" if (not prefix or prefix[-1] in "._-") else "."
             prefix = f"{prefix}{sep}{q}."
-        number = self.first_frame + frame
-        if number < 0:
-            raise MinwarpError(f"{self.target}: frame number {number} is negative")
-        return self.target.with_name(f"{prefix}{number:0{width}d}{rest}{suffix}")
+        if self.shot_frame is not None:
+            number = frames.format_frame(self.shot_frame, width)
+            if frame is not None:
+                number += f"_{frame + 1:0{self.sub_width}d}"
+        else:
+            if self.first_frame + frame < 0:
+                raise MinwarpError(f"{self.target}: frame number {self.first_frame + frame} is negative")
+            number = f"{self.first_frame + frame:0{width}d}"
+        return self.target.with_name(f"{prefix}{number}{rest}{suffix}")
 
 
 # ----------------------------------------------------------------------------- writing

@@ -9,11 +9,16 @@ nothing); otherwise it prints one line at most every :data:`EVERY_SECONDS`, then
 Lines go to ``log`` (the commands send ``minwarp: ...`` lines to stderr), so they suit farm logs
 and pipes where a carriage-return bar would not. The estimate is elapsed time x remaining units /
 done units (a constant rate; the first line comes only after 2 % or :data:`QUIET_SECONDS`).
+
+A caller that shows progress its own way (a bar on a terminal, a render farm's progress lines:
+:mod:`tools.farm.report`) wraps the work in :func:`observed`: its callback gets every update as
+``(stage, done, total)``, and the lines above are kept or silenced.
 """
 
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 
 #: a stage predicted to end within this many seconds prints nothing
 QUIET_SECONDS = 3.0
@@ -31,6 +36,23 @@ def duration(seconds: float) -> str:
         return f"{minutes} min {sec:02d} s"
     hours, minutes = divmod(minutes, 60)
     return f"{hours} h {minutes:02d} min"
+
+
+_observers: list = []
+_lines = [True]
+
+
+@contextmanager
+def observed(callback, lines: bool = True):
+    """Within the block, every :class:`Progress` update calls ``callback(stage, done, total)``;
+    ``lines=False`` silences the progress lines meanwhile. Blocks nest (innermost ``lines`` wins)."""
+    _observers.append(callback)
+    _lines.append(bool(lines))
+    try:
+        yield
+    finally:
+        _observers.remove(callback)
+        _lines.pop()
 
 
 class Progress:
@@ -62,7 +84,9 @@ class Progress:
 
     def update(self, done: int) -> None:
         self.done = min(int(done), self.total)
-        if self.log is None or self.done >= self.total:
+        for callback in tuple(_observers):
+            callback(self.stage, self.done, self.total)
+        if self.log is None or self.done >= self.total or not _lines[-1]:
             return
         now = self.clock()
         elapsed = now - self.start
@@ -81,6 +105,6 @@ class Progress:
 
     def close(self) -> None:
         """The closing line (only when progress was shown)."""
-        if self.log is not None and self.printed:
+        if self.log is not None and self.printed and _lines[-1]:
             self.log(f"minwarp: {self.stage}: {self.done}/{self.total} {self.unit} in "
                      f"{duration(self.clock() - self.start)}")

@@ -193,8 +193,11 @@ def make_executor(backend: str, on_sample=None):
     return CpuExecutor(premultiplied=True, on_sample=on_sample)
 
 
-def replay(plan_path, out_path, backend: str = "auto", progressive: float = 1.0, log=print):
-    """Plan file → output images at ``out_path``; returns (seconds per stage, stats, files)."""
+def replay(plan_path, out_path, backend: str = "auto", progressive: float = 1.0, log=print, frame=None):
+    """Plan file → output images at ``out_path``; returns (seconds per stage, stats, files).
+
+    Files are numbered by the plan's shot frame (:mod:`gpu.outputs`); ``frame``: the frame the
+    caller expects the plan to hold (``replay --frames``), an error when it holds another."""
     from flowschema import usd_io
     from gpu.executor import n_progressive_steps
     from gpu.outputs import crop_guard_band, write_outputs
@@ -205,6 +208,8 @@ def replay(plan_path, out_path, backend: str = "auto", progressive: float = 1.0,
     seconds: dict[str, float] = {}
     t = time.perf_counter()
     ldi, flow, plan, meta = usd_io.read_plan(plan_path)
+    if frame is not None and float(frame) != float(ldi.frame):
+        raise MinwarpError(f"{plan_path}: holds frame {ldi.frame:g}, not frame {float(frame):g}")
     seconds["read"], t = time.perf_counter() - t, time.perf_counter()
     steps = n_progressive_steps(plan.n_samples, progressive)
     progress = Progress("replay", steps, log, unit="samples")
@@ -229,7 +234,8 @@ def replay(plan_path, out_path, backend: str = "auto", progressive: float = 1.0,
     progress.close()
     seconds["replay"], t = time.perf_counter() - t, time.perf_counter()
     images = crop_guard_band(images, ldi.guard_band)  # the frame inside the LDI's guard band (planner.guard)
-    files = write_outputs(out_path, images, plan.outputs, premultiplied=True, metadata={
+    shot_frame = int(ldi.frame) if float(ldi.frame).is_integer() else None
+    files = write_outputs(out_path, images, plan.outputs, premultiplied=True, shot_frame=shot_frame, metadata={
         "minwarp:plan": str(plan_path), "minwarp:backend": executor.name, "minwarp:samples": plan.n_samples,
         "minwarp:progressive": progressive, "minwarp:guard_band": ldi.guard_band,
     })

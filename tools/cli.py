@@ -2,13 +2,16 @@
 
 Exit codes: 0 success; 1 internal error (a bug: the traceback is shown); 2 a user error (bad
 file, prim, attribute or flag) or the environment's (a full disk, a read-only folder, too little
-memory): one line ``minwarp: ...`` on stderr, no output file left; 130 interrupted; 141 the
+memory): one line ``minwarp: ...`` on stderr, no output file left; 3 some frames of a
+``--frames`` range failed (the others were written, :mod:`tools.farm.run`); 130 interrupted
+(SIGINT), 143 terminated (SIGTERM: a farm's cancel; nothing half-written is left); 141 the
 reader of standard output went away (``minwarp info plan.usdc | head -1``).
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 from pathlib import Path
@@ -23,6 +26,8 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return EXIT_USER_ERROR
+    _set_verbosity(args)
+    previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         return _run(args)
     except MinwarpError as err:
@@ -31,6 +36,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("minwarp: interrupted", file=sys.stderr)
         return 130
+    except Terminated:
+        print("minwarp: terminated", file=sys.stderr)
+        return EXIT_TERMINATED
     except BrokenPipeError:
         _drop_stdout()
         return EXIT_BROKEN_PIPE
@@ -41,20 +49,81 @@ def main(argv: list[str] | None = None) -> int:
     except MemoryError:
         print("minwarp: out of memory: lower --res, --layers or --pilots, or free memory", file=sys.stderr)
         return EXIT_USER_ERROR
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 EXIT_BROKEN_PIPE = 141
+EXIT_TERMINATED = 128 + signal.SIGTERM
+
+
+class Terminated(BaseException):
+    """SIGTERM arrived (a farm cancelling the task): unwinds like KeyboardInterrupt, so the writes
+    in flight remove their temporaries (:mod:`flowschema.atomic`) and nothing half-written stays."""
+
+
+def _terminate(signum, frame) -> None:
+    raise Terminated()
+
+
+#: -q: only warnings and errors; default: one summary line per file written; -v: progress lines from
+#: the first second of every stage
+VERBOSITY = 1
+
+
+def _set_verbosity(args) -> None:
+    global VERBOSITY
+    VERBOSITY = 1 + int(getattr(args, "verbose", 0) or 0) - int(getattr(args, "quiet", 0) or 0)
+    if VERBOSITY >= 2:
+        import planner.progress
+
+        planner.progress.QUIET_SECONDS = 0.0
+
+
+def _say(message: str) -> None:
+    """A result line on stdout (``wrote ...``), silenced by ``-q``."""
+    if VERBOSITY >= 1:
+        print(message, flush=True)
 
 
 def _run(args) -> int:
     """The verb, inside :func:`usd_plugin.loading.strict_loading` when ``--strict`` was given (every
-    stage it opens then refuses missing sublayers, references, payloads and textures)."""
+    stage it opens then refuses missing sublayers, references, payloads and textures), over the
+    ``--frames`` range when given (:mod:`tools.farm.run`), with progress shown as ``--progress``
+    says (:mod:`tools.farm.report`)."""
+    if not hasattr(args, "frames"):  # plan, info, bench: one file, plain progress lines
+        return _strict(args, lambda: int(args.func(args) or 0))
+    from tools.farm.report import Reporter, resolve_mode
+    from tools.farm.run import run_frames
+
+    mode = "none" if VERBOSITY < 1 else resolve_mode(args.progress)
+    n = len(_frames_of(args)) if args.frames else 1
+    reporter = Reporter(mode, args.verb, n)
+    if args.frames:
+        return _strict(args, lambda: run_frames(args, lambda a: args.func(a), say=_say, reporter=reporter))
+
+    def one() -> int:
+        with reporter.watch():
+            rc = int(args.func(args) or 0)
+        reporter.finished()
+        return rc
+
+    return _strict(args, one)
+
+
+def _frames_of(args) -> tuple[int, ...]:
+    from flowschema.frames import parse_frames
+
+    return parse_frames(args.frames)
+
+
+def _strict(args, work) -> int:
     if not getattr(args, "strict", False):
-        return int(args.func(args) or 0)
+        return work()
     from usd_plugin.loading import strict_loading
 
     with strict_loading():
-        return int(args.func(args) or 0)
+        return work()
 
 
 def _drop_stdout() -> None:
@@ -91,7 +160,7 @@ def cmd_ldi(args) -> int:
     ldi.write_exr(out)
     t3 = time.perf_counter()
     rays = width * height * ldi.layer_count
-    print(
+    _say(
         f"wrote {out}: {ldi.layer_count} layers, {width}x{height}, {len(ldi.light_paths)} lights, "
         f"{snap.triangle_count} triangles | load {t1 - t0:.2f} s, LDI {t2 - t1:.2f} s "
         f"({rays / max(t2 - t1, 1e-9) / 1e6:.2f} M layer-rays/s), write {t3 - t2:.2f} s"
@@ -147,13 +216,19 @@ def cmd_reference(args) -> int:
         meta["minwarp:time_window"] = list(window)
     if time_filter != "box":
         meta["minwarp:shutter"] = list(time_filter) if isinstance(time_filter, tuple) else time_filter
-    write_outputs(out, {"beauty": result.rgba}, (OutputSpec("beauty", "single"),), meta, premultiplied=True)
-    print(
+    write_outputs(out, {"beauty": result.rgba}, (OutputSpec("beauty", "single"),), meta, premultiplied=True,
+                  shot_frame=_whole(shot.frame))
+    _say(
         f"wrote {out} and {preview_path(out).name}: {width}x{height}, {args.spp} spp, effects "
         f"{meta['minwarp:effects']} | load {t1 - t0:.2f} s, trace {result.seconds:.2f} s "
         f"({result.rays / max(result.seconds, 1e-9) / 1e6:.2f} M samples/s, {result.time_steps} time steps)"
     )
     return 0
+
+
+def _whole(frame) -> int | None:
+    """``frame`` as an int when it is a whole number (files are numbered by whole frames), else None."""
+    return int(frame) if frame is not None and float(frame).is_integer() else None
 
 
 def _reference_numbers(flag: str, text: str, counts: tuple[int, ...]) -> tuple[float, ...]:
@@ -187,7 +262,7 @@ def cmd_flow(args) -> int:
     usd_io.write_flow(out, ldi, model, args.scene, precision=args.precision)
     seconds["write"] = time.perf_counter() - t
     n_shadow = sum(src.startswith("shadow") for src in model.layer_sources)
-    print(
+    _say(
         f"wrote {out}: domain [{', '.join(domain.names) or 'none'}], {model.n_pilots} pilots, "
         f"{ldi.layer_count} LDI layers + {n_shadow} shadow layers, cond {model.condition_number:.2e} "
         f"(a = {model.kernel_scale:g}) | " + ", ".join(f"{k} {v:.2f} s" for k, v in seconds.items())
@@ -219,7 +294,7 @@ def cmd_plan(args) -> int:
     t3 = time.perf_counter()
     stages = ", ".join(f"{k} {v:.3f}" for k, v in plan.planning_seconds.items())
     size = sum(os.path.getsize(f) for f in out.parent.glob(out.stem + ".*") if f.is_file())
-    print(
+    _say(
         f"wrote {out}: n_s {plan.n_samples}, b [{', '.join(f'{v:.2f}' for v in plan.b)}] at p {plan.p:g}, "
         f"tree depth {plan.tree_depth}, stack {plan.max_stack_depth}, {plan.cluster_bounds.shape[0]} clusters, "
         f"{100 * plan.skipped_tile_fraction:.1f} % tiles skipped, outputs {', '.join(o.name for o in plan.outputs)}, "
@@ -257,17 +332,26 @@ def cmd_replay(args) -> int:
 
     out = _output_path(args.output, (".exr",))
     probe_layer(args.plan)
-    replay(args.plan, out, args.backend, args.progressive, log=_log)
+    replay(args.plan, out, args.backend, args.progressive, log=_log, frame=args.frame)
     return 0
 
 
 def cmd_render(args) -> int:
-    """bake + replay: the main job. The plan is kept beside the output (``out.plan.usdc``)."""
+    """bake + replay: the main job. The plan is kept beside the output (``out.plan.usdc``; with a
+    frame token and a frame, numbered as the images: ``shot.####.exr`` → ``shot.0012.plan.usdc``)."""
+    from flowschema.frames import frame_path, frame_token
     from tools.bake import bake, replay
 
     out = _output_path(args.output, (".exr",))
     _check_memory(args.res, args.layers, args.pilots)
-    plan_path = out.with_name(out.stem.replace("####", "") .rstrip(".") + ".plan.usdc")
+    stem = out.stem
+    if frame_token(stem) is not None:
+        if args.frame is not None and float(args.frame).is_integer():
+            stem = frame_path(stem, int(args.frame)).name
+        else:
+            m = frame_token(stem)
+            stem = (stem[: m.start()] + stem[m.end():]).replace("..", ".").strip("._-")
+    plan_path = out.with_name(stem + ".plan.usdc")
     t = time.perf_counter()
     bake(args.scene, plan_path, _bake_settings(args), log=_log)
     replay(plan_path, out, args.backend, args.progressive, log=_log)
@@ -280,8 +364,11 @@ def _depth_range(depth) -> list[float]:
 
 
 def _log(message: str) -> None:
-    """Progress lines on stdout; ``minwarp: ...`` warnings and notes on stderr."""
-    print(message, file=sys.stderr if message.startswith("minwarp:") else sys.stdout, flush=True)
+    """Result lines on stdout (silenced by ``-q``); ``minwarp: ...`` warnings and notes on stderr."""
+    if message.startswith("minwarp:"):
+        print(message, file=sys.stderr, flush=True)
+    else:
+        _say(message)
 
 
 def _err(message: str) -> None:
@@ -354,12 +441,14 @@ def describe_file(path: Path) -> dict:
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="minwarp", description=__doc__.splitlines()[0])
+    p.add_argument("--version", action="version", version=f"minwarp {_version()}")
     sub = p.add_subparsers(title="commands", metavar="COMMAND")
 
     ldi = sub.add_parser("ldi", help="render the root layered depth image (multi-part EXR)")
     _shot_args(ldi)
     ldi.add_argument("--layers", type=_positive_int, default=4, help="most LDI layers (default 4)")
-    ldi.set_defaults(func=cmd_ldi)
+    _farm_args(ldi)
+    ldi.set_defaults(func=cmd_ldi, verb="ldi")
 
     ref = sub.add_parser("reference", help="distribution ray tracing: the ground truth")
     _shot_args(ref)
@@ -378,7 +467,8 @@ def _parser() -> argparse.ArgumentParser:
     ref.add_argument("--frame-tent", default=None, metavar="C,H",
                      help="tent shutter centred at C with half-width H (shutter coordinates), clipped to "
                           "the window: frame j of upsample:K is C = -1 + 2 (j + 1) / (K + 1), H = 2 / (K + 1)")
-    ref.set_defaults(func=cmd_reference)
+    _farm_args(ref)
+    ref.set_defaults(func=cmd_reference, verb="reference")
 
     flow = sub.add_parser("flow", help="root LDI + distribution-flow model as a plan layer (.usdc)")
     _shot_args(flow)
@@ -391,7 +481,8 @@ def _parser() -> argparse.ArgumentParser:
                       help="view baseline in scene units (default focusDistance / 30)")
     flow.add_argument("--precision", choices=("half", "float"), default="half",
                       help="EXR pixel type of the flow weights (default half)")
-    flow.set_defaults(func=cmd_flow)
+    _farm_args(flow)
+    flow.set_defaults(func=cmd_flow, verb="flow")
 
     plan = sub.add_parser("plan", help="plan the minimal warps of a flow file")
     plan.add_argument("flow", type=Path, metavar="FLOW", help="flow layer written by minwarp flow")
@@ -404,24 +495,29 @@ def _parser() -> argparse.ArgumentParser:
     plan.add_argument("--raise-p", action="store_true", help="raise --p to fit --max-samples instead of failing")
     plan.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     plan.add_argument("-o", "--output", type=Path, required=True, metavar="PATH", help="plan layer (.usdc)")
-    plan.set_defaults(func=cmd_plan)
+    _verbosity_args(plan)
+    plan.set_defaults(func=cmd_plan, verb="plan")
 
     bake = sub.add_parser("bake", help="LDI + flow model + plan in one go (.usdc)")
     _shot_args(bake)
     _bake_args(bake)
-    bake.set_defaults(func=cmd_bake)
+    _farm_args(bake)
+    bake.set_defaults(func=cmd_bake, verb="bake")
 
     replay = sub.add_parser("replay", help="execute a plan file and write its outputs")
     replay.add_argument("plan", type=Path, metavar="PLAN", help="plan layer written by minwarp plan / bake")
     _replay_args(replay)
     replay.add_argument("-o", "--output", type=Path, required=True, metavar="PATH", help="output image (.exr)")
-    replay.set_defaults(func=cmd_replay)
+    replay.add_argument("--frame", type=float, default=None, help=argparse.SUPPRESS)  # set per frame by --frames
+    _farm_args(replay)
+    replay.set_defaults(func=cmd_replay, verb="replay")
 
     render = sub.add_parser("render", help="bake + replay: the main job")
     _shot_args(render)
     _bake_args(render)
     _replay_args(render)
-    render.set_defaults(func=cmd_render)
+    _farm_args(render)
+    render.set_defaults(func=cmd_render, verb="render")
 
     info = sub.add_parser("info", help="what a minwarp file holds")
     info.add_argument("file", type=Path, metavar="FILE", help="plan / flow layer (.usd*) or LDI (.exr)")
@@ -435,6 +531,32 @@ def _parser() -> argparse.ArgumentParser:
                        help="directory for bench.md, pareto.png and the scenes (default out/bench)")
     bench.set_defaults(func=cmd_bench)
     return p
+
+
+def _verbosity_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("-q", "--quiet", action="count", default=0, help="only warnings and errors")
+    g.add_argument("-v", "--verbose", action="count", default=0, help="progress lines from the start of every stage")
+
+
+def _farm_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--frames", default=None, metavar="RANGE",
+                   help="frames to run, e.g. 1001-1100x2,1200 or USD's 1001:1100x2; paths take a frame token "
+                        "(####: one # per digit, %%04d, $F4)")
+    p.add_argument("--skip-existing", action="store_true", help="with --frames: skip frames whose files exist")
+    p.add_argument("--progress", choices=("auto", "bar", "log", "openjd", "tractor", "none"), default="auto",
+                   help="progress display (default auto: openjd / tractor lines under those farms, "
+                        "a bar on a terminal, else log lines)")
+    _verbosity_args(p)
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("minwarp")
+    except PackageNotFoundError:
+        return "unknown"
 
 
 def _shot_args(p: argparse.ArgumentParser) -> None:
