@@ -19,7 +19,10 @@ from pathlib import Path
 
 def main(argv: list[str] | None = None) -> int:
     parser = _parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra and getattr(args, "verb", None) != "farm":
+        parser.parse_args(argv)  # the usual usage error (exit 2) for an unknown flag
+    args.extra = extra
     # imported after parsing, so that --help and usage errors never load USD (usd_plugin imports pxr)
     global EXIT_USER_ERROR, MinwarpError
     from usd_plugin.errors import EXIT_USER_ERROR, MinwarpError
@@ -91,7 +94,7 @@ def _run(args) -> int:
     stage it opens then refuses missing sublayers, references, payloads and textures), over the
     ``--frames`` range when given (:mod:`tools.farm.run`), with progress shown as ``--progress``
     says (:mod:`tools.farm.report`)."""
-    if not hasattr(args, "frames"):  # plan, info, bench: one file, plain progress lines
+    if not hasattr(args, "progress"):  # plan, info, bench, farm: plain progress lines
         return _strict(args, lambda: int(args.func(args) or 0))
     from tools.farm.report import Reporter, resolve_mode
     from tools.farm.run import run_frames
@@ -394,6 +397,53 @@ def cmd_info(args) -> int:
     return 0
 
 
+def cmd_farm(args) -> int:
+    """``farm template``: an OpenJD job (bake, then replay) over a frame range (tools.farm.openjd)."""
+    from flowschema.frames import parse_frames
+    from tools.farm import openjd
+
+    frames = parse_frames(args.frames)
+    if args.chunk < 1:
+        raise MinwarpError(f"--chunk {args.chunk}: must be >= 1")
+    replay_flags = {"--backend": 1, "--progressive": 1}
+    bake_args, replay_args, extra = [], [], list(args.extra)
+    while extra:
+        flag = extra.pop(0)
+        key = flag.split("=", 1)[0]
+        if key in replay_flags:
+            replay_args.append(flag)
+            if "=" not in flag and extra:
+                replay_args.append(extra.pop(0))
+        else:
+            bake_args.append(flag)
+    for verb, flags in (("bake", [str(args.scene), *bake_args, "-o", "x.usdc"]), ("replay", ["x.usdc", *replay_args, "-o", "x.exr"])):
+        try:
+            _parser().parse_args([verb, *flags])
+        except SystemExit:
+            raise MinwarpError(f"farm template: the {verb} flags {' '.join(flags[1:-2]) or '(none)'} are not valid "
+                               f"(see minwarp {verb} --help)") from None
+    for flag in ("--frames", "--frame", "-o", "--output", "--progress", "--skip-existing"):
+        if any(a.split("=", 1)[0] == flag for a in bake_args + replay_args):
+            raise MinwarpError(f"farm template: {flag} is set by the job itself")
+    if not args.scene.is_file():
+        raise MinwarpError(f"{args.scene}: no such file")
+    out_dir = args.out_dir or args.output.parent / "out"
+    template = openjd.job_template(args.scene, frames, out_dir, bake_args, replay_args, chunk=args.chunk,
+                                   name=args.name, template_dir=args.output if args.bundle else args.output.parent)
+    openjd.check(template)
+    given = openjd.missing_parameters(template, args.scene, out_dir)
+    if args.bundle:
+        files = openjd.write_bundle(args.output, template, given)
+        _say(f"wrote the Deadline Cloud job bundle {args.output}: " + ", ".join(f.name for f in files))
+    else:
+        openjd.write_template(_output_path(args.output, (".yaml", ".yml")), template)
+        _say(f"wrote {args.output}: {len(frames)} frames in {-(-len(frames) // args.chunk)} tasks per step "
+             f"(Bake, Replay); run it with: openjd run {args.output} --step Replay --run-dependencies"
+             + "".join(f" -p {k}={v}" for k, v in given.items())
+             + (" --extensions TASK_CHUNKING" if args.chunk > 1 else ""))
+    return 0
+
+
 def cmd_bench(args) -> int:
     """Run time against error of minimal warping beside every competitor (tools/bench)."""
     from tools.bench import report
@@ -523,6 +573,22 @@ def _parser() -> argparse.ArgumentParser:
     info.add_argument("file", type=Path, metavar="FILE", help="plan / flow layer (.usd*) or LDI (.exr)")
     info.add_argument("--json", action="store_true", help="print JSON (stable keys for scripts)")
     info.set_defaults(func=cmd_info)
+
+    farm = sub.add_parser("farm", help="farm jobs: an OpenJD template (bake, then replay) over a frame range")
+    farm_sub = farm.add_subparsers(title="farm commands", metavar="ACTION", required=True)
+    tpl = farm_sub.add_parser("template", allow_abbrev=False, help="write an Open Job Description job template (jobtemplate-2023-09)",
+                              description="Any other flag is a bake flag (--res, --effects, --p, ...) or a replay "
+                                          "flag (--backend, --progressive), passed to the job's steps.")
+    tpl.add_argument("scene", type=Path, metavar="SCENE", help="USD stage")
+    tpl.add_argument("--frames", required=True, metavar="RANGE", help="frames, e.g. 1001-1100x2 or 1001:1100x2")
+    tpl.add_argument("--chunk", type=int, default=1, help="frames per task (default 1; > 1 uses TASK_CHUNKING)")
+    tpl.add_argument("--out-dir", type=Path, default=None, metavar="DIR",
+                     help="the job's output folder: DIR/plans/NAME.####.usdc and DIR/NAME.####.exr (default: out/ beside -o)")
+    tpl.add_argument("--name", default=None, help="file name stem of plans and images (default: the scene's)")
+    tpl.add_argument("--bundle", action="store_true", help="-o names a folder: write a Deadline Cloud job bundle there")
+    tpl.add_argument("-o", "--output", type=Path, required=True, metavar="PATH", help="job template (.yaml) or bundle folder")
+    _verbosity_args(tpl)
+    tpl.set_defaults(func=cmd_farm, verb="farm")
 
     bench = sub.add_parser("bench", help="time against error: minimal warping beside every competitor")
     bench.add_argument("--quick", action="store_true", help="the example shots at 64x64 (a few minutes)")

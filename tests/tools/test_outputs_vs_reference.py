@@ -110,7 +110,8 @@ def test_upsampled_frames_match_the_reference_at_their_frame_tent(dummies, tmp_p
     k = 3
     assert main(["render", dummies, *shot, "--outputs", f"upsample:{k}", "--backend", "cpu",
                  "-o", str(tmp_path / "up.exr")]) == 0
-    frames = [tmp_path / f"up.{j + 1:04d}.exr" for j in range(k)]  # frame j is numbered j + 1
+    frames = sorted(tmp_path.glob("up.*_?.exr"))  # sub-frame j of shot frame F is up.F_<j + 1>.exr
+    assert [f.name.rsplit("_", 1)[1] for f in frames] == [f"{j + 1}.exr" for j in range(k)]
     refs = {
         j: _reference(dummies, tmp_path / f"ref{j}.exr", shot, f"--frame-tent={-1 + 2 * (j + 1) / (k + 1)},{2 / (k + 1)}")
         for j in range(k)
