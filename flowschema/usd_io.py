@@ -141,7 +141,8 @@ def write_flow(path, ldi: Ldi, flow: FlowModel, scene_path, precision: str = "ha
         (ldi_name, lambda tmp: exr_io.encode_parts(tmp, ldi_parts, ldi_meta)),
         (flow_name, lambda tmp: exr_io.encode_parts(tmp, flow_parts, flow_meta)),
         (path.name, lambda tmp: _export(_stage(ldi, flow, scene_rel, precision, (ldi_name, flow_name),
-                                               plan_values(plan) if plan else None, cid), tmp)),
+                                               plan_values(plan) if plan else None, cid,
+                                               layer_info=scene_layer_info(scene)), tmp)),
     ])
     _forget_cached(path)
     return path
@@ -266,9 +267,28 @@ def _export(stage, tmp: Path) -> None:
         raise MinwarpError("USD could not write the layer")
 
 
+def scene_layer_info(scene) -> dict:
+    """The stage metadata a plan layer copies from its scene's root layer so that a DCC opening the
+    plan sees the scene's conventions: ``upAxis``, ``metersPerUnit``, ``timeCodesPerSecond`` and
+    ``framesPerSecond`` (USD's fallbacks Y, 0.01, 24, 24 where the scene authors none)."""
+    from pxr import Sdf, UsdGeom
+
+    layer = Sdf.Layer.FindOrOpen(str(scene))
+    root = layer.pseudoRoot if layer is not None else None
+    fallbacks = {"upAxis": str(UsdGeom.GetFallbackUpAxis()), "metersPerUnit": UsdGeom.LinearUnits.centimeters,
+                 "timeCodesPerSecond": 24.0, "framesPerSecond": 24.0}
+    return {key: (root.GetInfo(key) if root is not None and root.HasInfo(key) else value)
+            for key, value in fallbacks.items()}
+
+
 def _stage(ldi: Ldi, flow: FlowModel, scene_rel: str, precision: str, side_cars, plan_values=None,
-           cid: str | None = None):
+           cid: str | None = None, layer_info: dict | None = None):
     """An in-memory stage with the plan and flow prims, every schema attribute authored.
+
+    The layer carries the scene's stage metadata (``layer_info``, :func:`scene_layer_info`), the
+    plan's frame as its start and end time code, and ``customLayerData["minwarp:version"]`` (the
+    minwarp release that wrote it), so UsdValidation's stage-metadata checkers pass and a DCC
+    knows the units, axis and frame.
 
     ``side_cars`` = (LDI file name, flow file name). ``plan_values`` ({attribute: value}, with
     ``minwarp:contents = "plan"``) fills the minwarp:plan:* / minwarp:outputs:* attributes, which
@@ -280,6 +300,11 @@ def _stage(ldi: Ldi, flow: FlowModel, scene_rel: str, precision: str, side_cars,
 
     stage = Usd.Stage.CreateInMemory()
     stage.GetRootLayer().documentation = "minwarp plan layer: per-pixel data in the EXR side-cars beside it"
+    for key, value in (layer_info or {}).items():
+        stage.SetMetadata(key, value)
+    stage.SetStartTimeCode(float(ldi.frame))
+    stage.SetEndTimeCode(float(ldi.frame))
+    stage.GetRootLayer().customLayerData = {"minwarp:version": _minwarp_version()}
     plan = stage.DefinePrim(PLAN_PATH, reg.PLAN_TYPE)
     stage.SetDefaultPrim(plan)
     if cid is not None:
@@ -326,6 +351,15 @@ def _stage(ldi: Ldi, flow: FlowModel, scene_rel: str, precision: str, side_cars,
     })
     plan.SetCustomDataByKey(DIGEST, values_digest(plan, model))
     return stage
+
+
+def _minwarp_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("minwarp")
+    except PackageNotFoundError:
+        return "unknown"
 
 
 def _author(prim, values: dict, defaults: tuple[str, ...] = ()) -> None:

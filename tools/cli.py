@@ -197,7 +197,7 @@ def cmd_reference(args) -> int:
     _print_warnings(shot.scene.warnings)
     effects = resolve_effects(shot, shot.camera, shot.frame, args.effects, args.shading)
     for effect, reason in effects.skipped:
-        print(f"minwarp: {effect} off: {reason}", file=sys.stderr)
+        _err(f"minwarp: {effect} off: {reason}")
     t1 = time.perf_counter()
     result = render_reference(
         shot, shot.camera, shot.frame, width, height, args.spp, effects, args.shading, args.seed,
@@ -369,13 +369,16 @@ def _depth_range(depth) -> list[float]:
 def _log(message: str) -> None:
     """Result lines on stdout (silenced by ``-q``); ``minwarp: ...`` warnings and notes on stderr."""
     if message.startswith("minwarp:"):
-        print(message, file=sys.stderr, flush=True)
+        if VERBOSITY >= 1 or "warning" in message:
+            print(message, file=sys.stderr, flush=True)
     else:
         _say(message)
 
 
 def _err(message: str) -> None:
-    print(message, file=sys.stderr, flush=True)
+    """Notes on stderr (``flow``'s stage lines); under ``-q`` only warnings."""
+    if VERBOSITY >= 1 or "warning" in message:
+        print(message, file=sys.stderr, flush=True)
 
 
 def cmd_info(args) -> int:
@@ -441,6 +444,34 @@ def cmd_farm(args) -> int:
              f"(Bake, Replay); run it with: openjd run {args.output} --step Replay --run-dependencies"
              + "".join(f" -p {k}={v}" for k, v in given.items())
              + (" --extensions TASK_CHUNKING" if args.chunk > 1 else ""))
+    return 0
+
+
+def cmd_validate(args) -> int:
+    """UsdValidation on a USD file (core, schema-domain and, on a plan layer, minwarp's validators):
+    one line per problem; exit 0 when it finds no error, 2 when it does (warnings alone: 0)."""
+    from usd_plugin.validators import validate_all
+
+    problems = validate_all(str(args.file))
+    for kind, message in problems:
+        print(f"{kind}: {message}")
+    errors = sum(kind == "error" for kind, _ in problems)
+    if errors:
+        print(f"minwarp: {args.file}: {errors} error(s), {len(problems) - errors} warning(s)", file=sys.stderr)
+        return EXIT_USER_ERROR
+    _say(f"{args.file}: valid" + (f" ({len(problems)} warning(s))" if problems else ""))
+    return 0
+
+
+def cmd_package(args) -> int:
+    """A plan layer, its EXR side-cars (and its scene) packed into one .usdz."""
+    from flowschema.usd_io import package_usdz, probe_layer
+
+    if not args.plan.is_file():
+        raise MinwarpError(f"{args.plan}: no such file")
+    probe_layer(args.plan)
+    out = package_usdz(args.plan, _output_path(args.output, (".usdz",)))
+    _say(f"wrote {out}: {out.stat().st_size / 1e6:.2f} MB")
     return 0
 
 
@@ -573,6 +604,17 @@ def _parser() -> argparse.ArgumentParser:
     info.add_argument("file", type=Path, metavar="FILE", help="plan / flow layer (.usd*) or LDI (.exr)")
     info.add_argument("--json", action="store_true", help="print JSON (stable keys for scripts)")
     info.set_defaults(func=cmd_info)
+
+    val = sub.add_parser("validate", help="UsdValidation (core and minwarp validators): one line per problem")
+    val.add_argument("file", type=Path, metavar="FILE", help="a USD file (plan layer or scene)")
+    _verbosity_args(val)
+    val.set_defaults(func=cmd_validate, verb="validate")
+
+    pkg = sub.add_parser("package", help="pack a plan layer with its side-cars (and scene) into a .usdz")
+    pkg.add_argument("plan", type=Path, metavar="PLAN", help="plan layer (.usdc)")
+    pkg.add_argument("-o", "--output", type=Path, required=True, metavar="PATH", help="package (.usdz)")
+    _verbosity_args(pkg)
+    pkg.set_defaults(func=cmd_package, verb="package")
 
     farm = sub.add_parser("farm", help="farm jobs: an OpenJD template (bake, then replay) over a frame range")
     farm_sub = farm.add_subparsers(title="farm commands", metavar="ACTION", required=True)

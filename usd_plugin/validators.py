@@ -443,6 +443,37 @@ def register_validators() -> list:
     return out
 
 
+def validate_all(path) -> list[tuple[str, str]]:
+    """Every registered UsdValidation validator (USD's core and schema-domain ones, and minwarp's
+    on a plan layer) on the stage at ``path``: ``[(severity, one-line message)]``, severity
+    ``error`` or ``warning``, errors first; empty when clean. A layer whose default prim is a
+    MinwarpPlan_1 also gets :func:`validate`'s checks."""
+    from pxr import Tf, Usd, UsdValidation as V
+
+    minwarp = {v.GetMetadata().name for v in register_validators()}
+    if not os.path.isfile(path):
+        return [("error", f"{path}: no such file")]
+    try:
+        stage = Usd.Stage.Open(str(path), Usd.Stage.LoadNone)
+    except Tf.ErrorException as err:
+        return [("error", f"{path}: not a readable USD layer ({' '.join(str(err).split())[:200]})")]
+    prim = stage.GetDefaultPrim()
+    is_plan = bool(prim) and prim.GetTypeName() == reg.PLAN_TYPE
+    core = [v for v in V.ValidationRegistry().GetOrLoadAllValidators() if v.GetMetadata().name not in minwarp]
+    out = []
+    for err in V.ValidationContext(core).Validate(stage):
+        kind = "warning" if err.GetType() == V.ValidationErrorType.Warn else "error"
+        if err.GetType() == V.ValidationErrorType.Info:
+            continue
+        sites = [str(site.GetPrim().GetPath()) for site in err.GetSites() if site.GetPrim()]
+        where = f"{sites[0]}: " if sites and sites[0] != "/" else ""
+        name = err.GetValidator().GetMetadata().name if err.GetValidator() else err.GetName()
+        out.append((kind, f"{path}: {where}{' '.join(err.GetMessage().split())} ({name})"))
+    if is_plan:
+        out += [("error", m) for m in validate(path)]
+    return sorted(out, key=lambda e: (e[0] != "error", e[1]))
+
+
 def validate(path) -> list[str]:
     """Run the minwarp validators on the layer at ``path``; one-line messages, empty when valid."""
     from pxr import Tf, Usd, UsdValidation as V
