@@ -96,6 +96,8 @@ def _run(args) -> int:
     says (:mod:`tools.farm.report`)."""
     if not hasattr(args, "progress"):  # plan, info, bench, farm: plain progress lines
         return _strict(args, lambda: int(args.func(args) or 0))
+    if hasattr(args, "render_settings"):
+        _strict(args, lambda: _apply_render_settings(args))
     from tools.farm.report import Reporter, resolve_mode
     from tools.farm.run import run_frames
 
@@ -112,6 +114,34 @@ def _run(args) -> int:
         return rc
 
     return _strict(args, one)
+
+
+DEFAULT_RESOLUTION = (256, 256)
+
+
+def _apply_render_settings(args) -> int:
+    """``--res`` and ``--camera`` from the stage's RenderSettings where the command line leaves
+    them (:mod:`usd_plugin.render_settings`); ``--res`` falls back to :data:`DEFAULT_RESOLUTION`."""
+    if args.res is not None and args.camera is not None and args.render_settings is None:
+        return 0
+    from usd_plugin.loading import open_stage
+    from usd_plugin.render_settings import read_render_settings
+
+    stage, _ = open_stage(args.scene)
+    found = read_render_settings(stage, args.render_settings)
+    if found is not None:
+        used = []
+        if args.res is None:
+            args.res = found.resolution
+            used.append(f"{found.resolution[0]}x{found.resolution[1]}")
+        if args.camera is None and found.camera:
+            args.camera = found.camera
+            used.append(f"camera {found.camera}")
+        if used:
+            _err(f"minwarp: {' and '.join(used)} from {found.path}")
+    if args.res is None:
+        args.res = DEFAULT_RESOLUTION
+    return 0
 
 
 def _frames_of(args) -> tuple[int, ...]:
@@ -673,7 +703,11 @@ def _shot_args(p: argparse.ArgumentParser) -> None:
                    help="a missing sublayer, reference, payload or texture is an error (exit 2), not a warning")
     p.add_argument("--camera", default=None, metavar="PRIM", help="camera prim path (default: the only one)")
     p.add_argument("--frame", type=float, default=None, help="frame (default: layer's minwarp:frame or start)")
-    p.add_argument("--res", type=_resolution, default=(256, 256), metavar="WxH", help="image size (default 256x256)")
+    p.add_argument("--res", type=_resolution, default=None, metavar="WxH",
+                   help="image size (default: the stage's RenderSettings, else 256x256)")
+    p.add_argument("--render-settings", default=None, metavar="PRIM",
+                   help="RenderSettings prim for resolution and camera (default: renderSettingsPrimPath, "
+                        "or the only one)")
     p.add_argument("--shading", choices=("lit", "albedo"), default="lit", help="lit (default) or albedo")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("-o", "--output", type=Path, required=True, metavar="PATH", help="output file")

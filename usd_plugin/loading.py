@@ -85,6 +85,25 @@ def open_stage(path, strict: bool | None = None) -> tuple[Usd.Stage, list[str]]:
         raise MinwarpError(f"{p}: no such file")
     if not p.is_file():
         raise MinwarpError(f"{p}: not a file")
+    key = _stage_key(p, is_strict(strict))
+    if _last_opened and _last_opened[0] == key:
+        return _last_opened[1], list(_last_opened[2])
+    stage, warnings = _open(p, strict)
+    _last_opened[:] = [key, stage, list(warnings)]
+    return stage, warnings
+
+
+#: the stage :func:`open_stage` opened last, [key, stage, warnings]: a command that opens the same
+#: unchanged file again (each frame of ``--frames``, the render settings before the shot) reuses it
+_last_opened: list = []
+
+
+def _stage_key(p: Path, strict: bool) -> tuple:
+    st = p.stat()
+    return (str(p.resolve()), st.st_ino, st.st_mtime_ns, st.st_ctime_ns, st.st_size, strict)
+
+
+def _open(p: Path, strict: bool | None) -> tuple[Usd.Stage, list[str]]:
     warnings: list[str] = []
     stage, why = None, ""
     listed = hasattr(Usd.Stage, "GetCompositionErrors")  # else keep the Tf warnings instead
