@@ -39,8 +39,12 @@ def write_exr(path, rgba: np.ndarray, metadata: dict[str, str] | None = None) ->
     return write_atomically(path, lambda tmp: encode_exr(tmp, rgba, metadata))
 
 
-def encode_exr(path, rgba: np.ndarray, metadata: dict[str, str] | None = None) -> None:
-    """:func:`write_exr`'s file, written in place at ``path`` (no temporary, no rename)."""
+def encode_exr(path, rgba: np.ndarray, metadata: dict | None = None) -> None:
+    """:func:`write_exr`'s file, written in place at ``path`` (no temporary, no rename).
+
+    ``metadata`` values are written as strings, except a (4, 4) array (an OpenEXR ``M44f``, e.g.
+    ``worldToCamera``; row-vector convention, as Imath) and a list of strings (``stringvector``,
+    e.g. ``multiView``): :func:`set_attribute`."""
     rgba = np.ascontiguousarray(rgba, np.float32)
     h, w, c = rgba.shape
     spec = oiio.ImageSpec(w, h, c, oiio.FLOAT)
@@ -50,8 +54,19 @@ def encode_exr(path, rgba: np.ndarray, metadata: dict[str, str] | None = None) -
     spec.attribute("compression", "zip")
     spec.attribute("oiio:ColorSpace", LINEAR_COLORSPACE)
     for k, v in (metadata or {}).items():
-        spec.attribute(k, str(v))
+        set_attribute(spec, k, v)
     write_images(Path(path), [spec], [rgba])
+
+
+def set_attribute(spec, name: str, value) -> None:
+    """One header attribute on an OpenImageIO spec: a (4, 4) array as a matrix (EXR ``M44f``), a
+    list / tuple of strings as ``string[n]`` (EXR ``stringvector``), anything else as a string."""
+    if isinstance(value, np.ndarray) and value.shape == (4, 4):
+        spec.attribute(name, oiio.TypeDesc("matrix"), tuple(float(x) for x in value.ravel()))
+    elif isinstance(value, (list, tuple)) and value and all(isinstance(x, str) for x in value):
+        spec.attribute(name, oiio.TypeDesc(f"string[{len(value)}]"), tuple(value))
+    else:
+        spec.attribute(name, str(value))
 
 
 def encode_png(path, rgba: np.ndarray, attributes: dict[str, str] | None = None) -> None:

@@ -19,7 +19,9 @@ Layout
         left (parallel viewing). With a ``single`` output too, the pair goes to
         ``BASE.stereo.exr`` / ``.png`` instead.
     ``lightfield`` (``view_<i>_<j>``, i < n along ``view_u``, j < m along ``view_v``)
-        One EXR per view, ``BASE.view_<i>_<j>.exr``, and a quilt ``BASE.quilt.png``: n columns
+        One EXR per view, ``BASE.view_<i>_<j>.exr`` (with ``view`` = its name and ``multiView`` =
+        all of them in quilt order), and a quilt ``BASE.quilt_qs<n>x<m>a<aspect>.png`` named as
+        Looking Glass software expects (:func:`quilt_suffix`; aspect = W / H of a view): n columns
         by m rows of tiles in the standard (Looking Glass) quilt order, view index
         ``k = j * n + i`` filling rows left to right starting at the **bottom-left** tile and
         moving up: view (i, j) is at column i, row j counted from the bottom of the image
@@ -39,7 +41,7 @@ Layout
         per frame: a stereo sequence is one multi-view EXR per frame (``BASE.0001.exr`` with
         views left / right, or ``BASE.stereo.0001.exr`` next to a single sequence); a light
         field sequence is one sequence per view name, ``BASE.view_<i>_<j>.0001.exr``, and a quilt
-        per frame ``BASE.quilt.0001.png``. The qualifier goes right before the frame number:
+        per frame ``BASE.quilt.0001_qs<n>x<m>a<aspect>.png``. The qualifier goes right before the frame number:
         ``PREFIX####SUFFIX`` → ``PREFIX<q>.####SUFFIX`` (a ``.`` is put between when the prefix
         does not end in ``.``, ``_`` or ``-``).
 
@@ -81,7 +83,7 @@ import numpy as np
 import OpenImageIO as oiio
 
 from flowschema import atomic, frames
-from flowschema.images import LINEAR_COLORSPACE, encode_exr, encode_png, preview_path, write_images
+from flowschema.images import LINEAR_COLORSPACE, encode_exr, encode_png, preview_path, set_attribute, write_images
 from flowschema.plan import OutputSpec
 from usd_plugin.errors import MinwarpError
 
@@ -98,9 +100,13 @@ _VIEW_RE = re.compile(r"^view_(\d+)_(\d+)$")
 
 def write_outputs(path, images: dict[str, np.ndarray], outputs: tuple[OutputSpec, ...],
                   metadata: dict | None = None, *, premultiplied: bool = False,
-                  first_frame: int = 1, shot_frame: int | None = None) -> list[Path]:
+                  first_frame: int = 1, shot_frame: int | None = None,
+                  camera: dict[str, np.ndarray] | None = None) -> list[Path]:
     """Write ``images`` in the layout of ``outputs`` (module doc); the files written, in order.
 
+    Every EXR carries ``Software`` (the minwarp release) and ``camera``'s matrices when given
+    (``worldToCamera``, ``worldToNDC``: :func:`camera_matrices`); light-field views carry
+    ``view`` (their name) and ``multiView`` (every view of the grid, in quilt order).
     Raises :class:`MinwarpError` for a missing image, a wrong shape, unknown kinds, an
     incomplete stereo pair or light-field grid, and a bad ``path``; nothing is left behind.
     """
@@ -119,10 +125,10 @@ def write_outputs(path, images: dict[str, np.ndarray], outputs: tuple[OutputSpec
 
     jobs: list[tuple[Path, object]] = []  # (final path, write(tmp) callable)
     for kind, frame, specs in groups:
-        def header(spec: OutputSpec) -> dict[str, str]:
+        def header(spec: OutputSpec) -> dict:
             return {**meta, "minwarp:output": spec.name, "minwarp:kind": spec.kind,
                     "minwarp:params": json.dumps(spec.params, sort_keys=True, default=str),
-                    "minwarp:alpha": alpha}
+                    "minwarp:alpha": alpha, "Software": f"minwarp {_version()}", **(camera or {})}
 
         if kind == "single":
             for spec in specs:
@@ -138,17 +144,63 @@ def write_outputs(path, images: dict[str, np.ndarray], outputs: tuple[OutputSpec
             jobs.append((preview_path(exr), _png_job(sbs)))
         else:  # lightfield
             (n, m), cells = specs
-            for (i, j), spec in sorted(cells.items(), key=lambda c: (c[0][1], c[0][0])):
+            order = sorted(cells.items(), key=lambda c: (c[0][1], c[0][0]))  # quilt order: k = j n + i
+            all_views = [f"view_{i}_{j}" for (i, j), _ in order]
+            for (i, j), spec in order:
                 exr = names.file(f"view_{i}_{j}", frame, target.suffix)
-                jobs.append((exr, _exr_job(pixels[spec.name], header(spec))))
+                jobs.append((exr, _exr_job(pixels[spec.name], {**header(spec), "view": f"view_{i}_{j}",
+                                                                "multiView": all_views})))
             quilt = quilt_image({ij: _over_black(pixels[s.name], premultiplied) for ij, s in cells.items()}, n, m)
-            jobs.append((names.file("quilt", frame, ".png"),
-                         _png_job(quilt, {"minwarp:quilt": f"{n}x{m}", "minwarp:quilt_order": QUILT_ORDER})))
+            h, w = pixels[order[0][1].name].shape[:2]
+            png = names.file("quilt", frame, ".png")
+            png = png.with_name(png.stem + quilt_suffix(n, m, w, h) + png.suffix)
+            jobs.append((png, _png_job(quilt, {"minwarp:quilt": f"{n}x{m}", "minwarp:quilt_order": QUILT_ORDER})))
 
     finals = [p for p, _ in jobs]
     if len(set(finals)) != len(finals):
         raise MinwarpError(f"{target}: outputs {', '.join(o.name for o in outputs)} map to the same file")
     return atomic.commit(jobs)
+
+
+def quilt_suffix(n: int, m: int, width: int, height: int) -> str:
+    """Looking Glass quilt naming, ``_qs<columns>x<rows>a<aspect>`` (aspect = width / height of
+    one view), which Looking Glass software reads to split the quilt: ``lf.quilt_qs5x9a0.75.png``."""
+    return f"_qs{n}x{m}a{width / height:.4g}"
+
+
+def camera_matrices(camera, width: int, height: int, guard: float = 0.0) -> dict[str, np.ndarray]:
+    """``worldToCamera`` and ``worldToNDC`` of a ``W x H`` frame seen by ``camera``
+    (:class:`usd_plugin.snapshot.CameraState`; the LDI's camera, widened by ``guard`` pixels a side
+    when the LDI has a guard band): (4, 4) float64 in the row-vector convention of Imath and
+    OpenEXR (``p' = p M``). Camera space is USD's (right-handed, looking down -Z); NDC is the
+    OpenGL one of ``Gf.Frustum.ComputeProjectionMatrix`` (x, y, z in [-1, 1] after the divide
+    by w; x = -1 the left edge of the frame, y = -1 its bottom)."""
+    from pxr import Gf
+
+    g = float(guard)
+    scale = width / (width + 2.0 * g)  # the frame's share of the widened film back
+    h_ap = camera.horizontal_aperture * scale
+    v_ap = h_ap * height / width
+    cam = Gf.Camera()
+    cam.projection = Gf.Camera.Perspective
+    cam.focalLength = camera.focal_length * 10.0  # Gf.Camera wants tenths of a scene unit, as USD
+    cam.horizontalAperture = h_ap * 10.0
+    cam.verticalAperture = v_ap * 10.0
+    cam.horizontalApertureOffset = camera.horizontal_aperture_offset * 10.0
+    cam.verticalApertureOffset = camera.vertical_aperture_offset * 10.0
+    cam.clippingRange = Gf.Range1f(*camera.clipping_range)
+    projection = np.array(cam.frustum.ComputeProjectionMatrix(), np.float64)
+    world_to_camera = np.linalg.inv(np.asarray(camera.world_from_camera, np.float64)).T  # row vectors
+    return {"worldToCamera": world_to_camera, "worldToNDC": world_to_camera @ projection}
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("minwarp")
+    except PackageNotFoundError:
+        return "unknown"
 
 
 def crop_guard_band(images: dict[str, np.ndarray], guard: int) -> dict[str, np.ndarray]:
@@ -399,7 +451,7 @@ def _multiview_job(views: list[tuple[str, np.ndarray, dict[str, str]]]):
             spec.attribute("oiio:subimagename", view)
             spec.attribute("view", view)
             for k, v in header.items():
-                spec.attribute(k, str(v))
+                set_attribute(spec, k, v)
             specs.append(spec)
         write_images(tmp, specs, [np.ascontiguousarray(v[1], np.float32) for v in views])
 

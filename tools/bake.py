@@ -200,7 +200,7 @@ def replay(plan_path, out_path, backend: str = "auto", progressive: float = 1.0,
     caller expects the plan to hold (``replay --frames``), an error when it holds another."""
     from flowschema import usd_io
     from gpu.executor import n_progressive_steps
-    from gpu.outputs import crop_guard_band, write_outputs
+    from gpu.outputs import camera_matrices, crop_guard_band, write_outputs
     from planner.progress import Progress
 
     if not 0.0 < progressive <= 1.0:
@@ -235,9 +235,12 @@ def replay(plan_path, out_path, backend: str = "auto", progressive: float = 1.0,
     seconds["replay"], t = time.perf_counter() - t, time.perf_counter()
     images = crop_guard_band(images, ldi.guard_band)  # the frame inside the LDI's guard band (planner.guard)
     shot_frame = int(ldi.frame) if float(ldi.frame).is_integer() else None
-    files = write_outputs(out_path, images, plan.outputs, premultiplied=True, shot_frame=shot_frame, metadata={
+    width, height = ldi.frame_size
+    camera = camera_matrices(ldi.camera, width, height, ldi.guard_band)
+    files = write_outputs(out_path, images, plan.outputs, premultiplied=True, shot_frame=shot_frame, camera=camera,
+                          metadata={
         "minwarp:plan": str(plan_path), "minwarp:backend": executor.name, "minwarp:samples": plan.n_samples,
-        "minwarp:progressive": progressive, "minwarp:guard_band": ldi.guard_band,
+        "minwarp:progressive": progressive, "minwarp:guard_band": ldi.guard_band, "minwarp:frame": ldi.frame,
     })
     seconds["write"] = time.perf_counter() - t
     per = 1000.0 * seconds["replay"] / max(1, stats.get("steps", plan.n_samples))

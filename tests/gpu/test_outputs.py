@@ -140,12 +140,15 @@ def test_lightfield_views_and_quilt(tmp_path):
     imgs = {s.name: rgba(10 + k) for k, s in enumerate(specs)}
     written = go.write_outputs(tmp_path / "lf.exr", imgs, tuple(specs))
     views = [f"lf.view_{i}_{j}.exr" for j in range(m) for i in range(n)]  # quilt order k = j n + i
-    assert [p.name for p in written] == views + ["lf.quilt.png"]
-    assert files_in(tmp_path) == sorted(views + ["lf.quilt.png"])
+    quilt_name = f"lf.quilt_qs{n}x{m}a{W / H:.4g}.png"  # Looking Glass naming
+    assert [p.name for p in written] == views + [quilt_name]
+    assert files_in(tmp_path) == sorted(views + [quilt_name])
     for s in specs:
         spec = check_exr(tmp_path / f"lf.{s.name}.exr", imgs[s.name], s.name)
         assert json.loads(spec.getattribute("minwarp:params"))["i"] == s.params["i"]
-    quilt = read_png(tmp_path / "lf.quilt.png")
+        assert spec.getattribute("view") == s.name
+        assert list(spec.getattribute("multiView")) == [v[3:-4] for v in views]
+    quilt = read_png(tmp_path / quilt_name)
     assert quilt.shape == (m * H, n * W, 3)
     for s in specs:
         i, j = s.params["i"], s.params["j"]
@@ -153,7 +156,7 @@ def test_lightfield_views_and_quilt(tmp_path):
     # bottom-left tile is view_0_0 (Looking Glass order), top-right the last view
     assert np.array_equal(quilt[(m - 1) * H:, :W], expected_png(imgs["view_0_0"]))
     assert np.array_equal(quilt[:H, (n - 1) * W:], expected_png(imgs[f"view_{n - 1}_{m - 1}"]))
-    inp = oiio.ImageInput.open(str(tmp_path / "lf.quilt.png"))
+    inp = oiio.ImageInput.open(str(tmp_path / quilt_name))
     assert inp.spec().getattribute("minwarp:quilt") == f"{n}x{m}"
     inp.close()
 
@@ -196,8 +199,9 @@ def test_stereo_and_lightfield_sequences(tmp_path):
     lf = tuple(lf_specs(2, 1, 0) + lf_specs(2, 1, 1))
     imgs = {s.name: rgba(50 + k) for k, s in enumerate(lf)}
     written = go.write_outputs(tmp_path / "lf.####.exr", imgs, lf)
-    assert [p.name for p in written] == ["lf.view_0_0.0001.exr", "lf.view_1_0.0001.exr", "lf.quilt.0001.png",
-                                         "lf.view_0_0.0002.exr", "lf.view_1_0.0002.exr", "lf.quilt.0002.png"]
+    q = f"_qs2x1a{W / H:.4g}.png"
+    assert [p.name for p in written] == ["lf.view_0_0.0001.exr", "lf.view_1_0.0001.exr", "lf.quilt.0001" + q,
+                                         "lf.view_0_0.0002.exr", "lf.view_1_0.0002.exr", "lf.quilt.0002" + q]
     check_exr(tmp_path / "lf.view_1_0.0002.exr", imgs["view_1_0_frame_0001"], "view_1_0_frame_0001")
 
 
@@ -266,11 +270,12 @@ def test_failure_mid_way_leaves_no_files(tmp_path, monkeypatch):
 def test_failure_while_renaming_removes_placed_files(tmp_path):
     specs = tuple(lf_specs(2, 1))
     imgs = {s.name: rgba(80 + k) for k, s in enumerate(specs)}
-    (tmp_path / "lf.quilt.png").mkdir()  # the last rename cannot replace a folder
+    quilt = f"lf.quilt_qs2x1a{W / H:.4g}.png"
+    (tmp_path / quilt).mkdir()  # the last rename cannot replace a folder
     with pytest.raises(MinwarpError):
         go.write_outputs(tmp_path / "lf.exr", imgs, specs)
-    assert files_in(tmp_path) == ["lf.quilt.png"]
-    assert not any((tmp_path / "lf.quilt.png").iterdir())
+    assert files_in(tmp_path) == [quilt]
+    assert not any((tmp_path / quilt).iterdir())
 
 
 def test_existing_outputs_untouched_on_failure(tmp_path, monkeypatch):
