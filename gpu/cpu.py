@@ -556,7 +556,9 @@ class CpuExecutor:
     ``search``: 'occlusion' (Alg. 2) or 'direct' (Alg. 1); ``sort_layers``: per-pixel layer
     sorting (§5.3.3); ``subpixel``: sub-pixel colour fetch; ``skip_tiles``: use the plan's tile
     clusters (False searches every tile at every step); ``on_sample(state)``: called after each
-    step with a :class:`SampleState`; ``threads``: numba threads (None: numba's default, one
+    step with a :class:`SampleState` (full-frame: the whole flow is then requested at every
+    step, for tests and tools); ``on_step(done)``: called after each step with the number of
+    steps done, at no cost to the replay (progress); ``threads``: numba threads (None: numba's default, one
     thread for frames up to :data:`SMALL_WORK` pixel-layers);
     ``premultiplied``: premultiply RGB by alpha in the result (default straight RGB).
     """
@@ -565,7 +567,8 @@ class CpuExecutor:
 
     def __init__(self, search: str = "occlusion", sort_layers: bool = True, subpixel: bool = True,
                  skip_tiles: bool = True, on_sample: Callable[[SampleState], None] | None = None,
-                 threads: int | None = None, premultiplied: bool = False):
+                 threads: int | None = None, premultiplied: bool = False,
+                 on_step: Callable[[int], None] | None = None):
         if search not in SEARCH_MODES:
             raise ValueError(f"search must be one of {SEARCH_MODES}, got {search!r}")
         self.search = search
@@ -573,6 +576,7 @@ class CpuExecutor:
         self.subpixel = subpixel
         self.skip_tiles = skip_tiles
         self.on_sample = on_sample
+        self.on_step = on_step
         self.threads = threads
         self.premultiplied = premultiplied
 
@@ -632,6 +636,7 @@ class CpuExecutor:
         tiles_searched = tiles_total = requested = 0
         peak = 0
         splat_buf = None
+        steps_done = 0
 
         for step in ex.traversal(plan, n_steps):
             i = step.index
@@ -681,6 +686,9 @@ class CpuExecutor:
             pool.accumulate_now(slots, act, n_tx, h, w, acc)
             if self.on_sample is not None:
                 self.on_sample(self._state(step, plan, scene, slots, pool, cand, active))
+            steps_done += 1
+            if self.on_step is not None:
+                self.on_step(steps_done)
             for r in step.release:
                 pool.release(states.pop(r), n_tx, h, w, acc)
             if step.keep:

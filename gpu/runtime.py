@@ -95,12 +95,14 @@ class GlExecutor:
     (``search``, ``sort_layers``, ``subpixel``, ``skip_tiles``, ``on_sample``, ``premultiplied``),
     plus ``ctx``: a moderngl context (default: :func:`gpu.context.create_context`, created on
     first use and kept). ``on_sample(state)`` receives a :class:`gpu.cpu.SampleState` read back
-    from the GPU after every step (slow; for tests and tools)."""
+    from the GPU after every step (slow; for tests and tools); ``on_step(done)`` the number of
+    steps done, read back nothing (progress)."""
 
     name = "gl"
 
     def __init__(self, ctx=None, search: str = "occlusion", sort_layers: bool = True, subpixel: bool = True,
-                 skip_tiles: bool = True, on_sample: Callable | None = None, premultiplied: bool = False):
+                 skip_tiles: bool = True, on_sample: Callable | None = None, premultiplied: bool = False,
+                 on_step: Callable[[int], None] | None = None):
         if search not in SEARCH_MODES:
             raise ValueError(f"search must be one of {SEARCH_MODES}, got {search!r}")
         self._ctx = ctx
@@ -110,6 +112,7 @@ class GlExecutor:
         self.subpixel = subpixel
         self.skip_tiles = skip_tiles
         self.on_sample = on_sample
+        self.on_step = on_step
         self.premultiplied = premultiplied
         self._programs: dict = {}
 
@@ -434,7 +437,7 @@ class _Replay:
         pool: list[tuple] = []
         peak = 0
         timing = {"request": 0.0, "search": 0.0, "shade": 0.0, "aggregate": 0.0}
-        searched = tiles_total = 0
+        searched = tiles_total = steps_done = 0
         for step in ex.traversal(plan, n_steps):
             i = step.index
             t0 = self.finish()
@@ -462,6 +465,8 @@ class _Replay:
                 timing[key] += b - a
             if self.o.on_sample is not None:
                 self.o.on_sample(self.read_state(i, step.parent, cur, active))
+            if self.o.on_step is not None:
+                self.o.on_step(steps_done := steps_done + 1)
             for r in step.release:
                 buf = states.pop(r, None)
                 if buf is not None and buf is not self.root_set:

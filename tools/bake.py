@@ -167,10 +167,10 @@ def slow_replay_warning(predicted: float, plan, executor: str, res: tuple[int, i
             f"or --progressive")
 
 
-def make_executor(backend: str, on_sample=None):
+def make_executor(backend: str, on_step=None):
     """An executor for ``backend`` ('auto': GL on a hardware GPU, else the CPU executor).
-    ``on_sample(state)``: the CPU executor's per-step callback (progress); GL gets none (it would
-    read every step back)."""
+    ``on_step(done)``: called after each replayed step with the steps done (progress; it costs
+    the replay nothing, unlike ``on_sample``, whose full-frame states need the whole flow)."""
     if backend not in BACKENDS:
         raise MinwarpError(f"--backend {backend!r}: expected one of {', '.join(BACKENDS)}")
     if backend in ("gl", "auto"):
@@ -185,12 +185,12 @@ def make_executor(backend: str, on_sample=None):
         if ctx is not None and (backend == "gl" or not is_software(ctx)):
             from gpu.runtime import GlExecutor
 
-            return GlExecutor(ctx, premultiplied=True)
+            return GlExecutor(ctx, premultiplied=True, on_step=on_step)
         if ctx is not None:
             ctx.release()
     from gpu.cpu import CpuExecutor
 
-    return CpuExecutor(premultiplied=True, on_sample=on_sample)
+    return CpuExecutor(premultiplied=True, on_step=on_step)
 
 
 def replay(plan_path, out_path, backend: str = "auto", progressive: float = 1.0, log=print, frame=None):
@@ -213,7 +213,7 @@ def replay(plan_path, out_path, backend: str = "auto", progressive: float = 1.0,
     seconds["read"], t = time.perf_counter() - t, time.perf_counter()
     steps = n_progressive_steps(plan.n_samples, progressive)
     progress = Progress("replay", steps, log, unit="samples")
-    executor = make_executor(backend, on_sample=lambda state: progress.update(progress.done + 1))
+    executor = make_executor(backend, on_step=progress.update)
     predicted = predict_replay_seconds(plan, flow.n_layers, ldi.height, ldi.width, executor.name, progressive)
     warning = slow_replay_warning(predicted, plan, executor.name, (ldi.width, ldi.height))
     if warning:
