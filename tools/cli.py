@@ -94,10 +94,10 @@ def _run(args) -> int:
     stage it opens then refuses missing sublayers, references, payloads and textures), over the
     ``--frames`` range when given (:mod:`tools.farm.run`), with progress shown as ``--progress``
     says (:mod:`tools.farm.report`)."""
-    if not hasattr(args, "progress"):  # plan, info, bench, farm: plain progress lines
-        return _strict(args, lambda: int(args.func(args) or 0))
     if hasattr(args, "render_settings"):
         _strict(args, lambda: _apply_render_settings(args))
+    if not hasattr(args, "progress"):  # plan, info, bench, farm, view: plain progress lines
+        return _strict(args, lambda: int(args.func(args) or 0))
     from tools.farm.report import Reporter, resolve_mode
     from tools.farm.run import run_frames
 
@@ -505,6 +505,29 @@ def cmd_package(args) -> int:
     return 0
 
 
+def cmd_view(args) -> int:
+    """The shot in a window: progressive replay, output modes, click to focus (tools.view)."""
+    import os
+
+    from tools.view import window
+    from tools.view.session import open_session
+
+    if args.screenshot is not None and args.screenshot.suffix.lower() != ".png":
+        raise MinwarpError(f"--screenshot {args.screenshot}: expected a .png file")
+    session = open_session(args.scene, _bake_settings(args), backend=args.backend, reference=args.reference, log=_err)
+    if args.screenshot is not None and not os.environ.get("DISPLAY"):  # headless: the same pixels, no window
+        session.start_replay()
+        session.wait()
+        if session.status.message:
+            raise MinwarpError(session.status.message)
+        window.write_png(args.screenshot, session.viewport())
+        _say(f"wrote {args.screenshot}: {session.status.done} samples, {session.status.ms_per_sample:.1f} ms/sample "
+             "(no DISPLAY: without a window)")
+        return 0
+    return window.run(session, args.screenshot, save_dir=args.screenshot.parent if args.screenshot else Path("."),
+                      log=_say)
+
+
 def cmd_bench(args) -> int:
     """Run time against error of minimal warping beside every competitor (tools/bench)."""
     from tools.bench import report
@@ -645,6 +668,29 @@ def _parser() -> argparse.ArgumentParser:
     pkg.add_argument("-o", "--output", type=Path, required=True, metavar="PATH", help="package (.usdz)")
     _verbosity_args(pkg)
     pkg.set_defaults(func=cmd_package, verb="package")
+
+    from tools.view.overlay import keys_help
+
+    view = sub.add_parser("view", help="the shot in a window: progressive replay, modes, click to focus",
+                          description="Opens a window (pyglet through moderngl-window) on a scene (baked in memory) "
+                                      "or a plan layer. " + keys_help())
+    view.add_argument("scene", type=Path, metavar="SCENE|PLAN", help="USD stage or plan layer")
+    view.add_argument("--strict", action="store_true", help="missing sublayers, references, payloads are errors")
+    view.add_argument("--camera", default=None, metavar="PRIM", help="camera prim path (default: the only one)")
+    view.add_argument("--frame", type=float, default=None, help="frame (default: layer's minwarp:frame or start)")
+    view.add_argument("--res", type=_resolution, default=None, metavar="WxH",
+                      help="image size (default: the stage's RenderSettings, else 256x256)")
+    view.add_argument("--render-settings", default=None, metavar="PRIM", help="RenderSettings prim")
+    view.add_argument("--shading", choices=("lit", "albedo"), default="lit", help="lit (default) or albedo")
+    view.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    _bake_args(view)
+    view.add_argument("--backend", choices=("auto", "gl", "cpu"), default="auto", help="replay backend (default auto)")
+    view.add_argument("--reference", type=Path, default=None, metavar="REF.exr",
+                      help="ground truth for the A/B key and SSIM / PSNR (e.g. from minwarp reference)")
+    view.add_argument("--screenshot", type=Path, default=None, metavar="OUT.png",
+                      help="save the viewport 1:1 once the replay has finished, then exit")
+    _verbosity_args(view)
+    view.set_defaults(func=cmd_view, verb="view")
 
     farm = sub.add_parser("farm", help="farm jobs: an OpenJD template (bake, then replay) over a frame range")
     farm_sub = farm.add_subparsers(title="farm commands", metavar="ACTION", required=True)

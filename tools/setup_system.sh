@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
-# Debian packages minwarp needs at run time: Mesa's EGL + llvmpipe for headless moderngl.
+# Debian packages minwarp needs at run time: Mesa's EGL + llvmpipe for headless moderngl, and
+# Xvfb (xvfb-run, xauth) for the viewer's window tests on machines without a display.
 # Installs only what is missing; needs root (or sudo) only when something is missing.
 set -euo pipefail
 need=()
-for pkg in libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libgomp1; do
+for pkg in libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libgomp1 libglx-mesa0 xvfb xauth; do
   dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || need+=("$pkg")
 done
 if [ ${#need[@]} -eq 0 ]; then
