@@ -193,11 +193,14 @@ def make_executor(backend: str, on_step=None):
     return CpuExecutor(premultiplied=True, on_step=on_step)
 
 
-def replay(plan_path, out_path, backend: str = "auto", progressive: float = 1.0, log=print, frame=None):
+def replay(plan_path, out_path, backend: str = "auto", progressive: float = 1.0, log=print, frame=None,
+           post=None, metadata: dict | None = None):
     """Plan file → output images at ``out_path``; returns (seconds per stage, stats, files).
 
     Files are numbered by the plan's shot frame (:mod:`gpu.outputs`); ``frame``: the frame the
-    caller expects the plan to hold (``replay --frames``), an error when it holds another."""
+    caller expects the plan to hold (``replay --frames``), an error when it holds another.
+    ``post(images) -> images``: applied to the frame's images before they are written (``minwarp
+    photo`` fills holes); ``metadata``: more header items (read after ``post`` ran)."""
     from flowschema import usd_io
     from gpu.executor import n_progressive_steps
     from gpu.outputs import camera_matrices, crop_guard_band, write_outputs
@@ -234,6 +237,8 @@ def replay(plan_path, out_path, backend: str = "auto", progressive: float = 1.0,
     progress.close()
     seconds["replay"], t = time.perf_counter() - t, time.perf_counter()
     images = crop_guard_band(images, ldi.guard_band)  # the frame inside the LDI's guard band (planner.guard)
+    if post is not None:
+        images = post(images)
     shot_frame = int(ldi.frame) if float(ldi.frame).is_integer() else None
     width, height = ldi.frame_size
     camera = camera_matrices(ldi.camera, width, height, ldi.guard_band)
@@ -241,6 +246,7 @@ def replay(plan_path, out_path, backend: str = "auto", progressive: float = 1.0,
                           metadata={
         "minwarp:plan": str(plan_path), "minwarp:backend": executor.name, "minwarp:samples": plan.n_samples,
         "minwarp:progressive": progressive, "minwarp:guard_band": ldi.guard_band, "minwarp:frame": ldi.frame,
+        **(metadata or {}),
     })
     seconds["write"] = time.perf_counter() - t
     per = 1000.0 * seconds["replay"] / max(1, stats.get("steps", plan.n_samples))

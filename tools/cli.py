@@ -273,7 +273,8 @@ def _reference_numbers(flag: str, text: str, counts: tuple[int, ...]) -> tuple[f
     except ValueError:
         values = ()
     if len(values) not in counts or not all(math.isfinite(v) for v in values):
-        want = {"--view": "U or U,V", "--time-window": "T0,T1", "--frame-tent": "C,H"}[flag]
+        want = {"--view": "U or U,V", "--time-window": "T0,T1", "--frame-tent": "C,H", "--intrinsics": "FX,FY,CX,CY",
+                "--camera-motion": "TX,TY,TZ or TX,TY,TZ,RX,RY,RZ"}[flag]
         raise MinwarpError(f"{flag} {text}: expected {want} (finite numbers)")
     return values
 
@@ -505,6 +506,57 @@ def cmd_package(args) -> int:
     return 0
 
 
+def cmd_photo(args) -> int:
+    """Distribution effects from an RGB-D photo or a stereo image with its disparity (tools.photo)."""
+    import shutil
+    import tempfile
+
+    import numpy as np
+
+    from flowschema.images import preview_path
+    from tools import photo as ph
+    from tools.bake import BakeSettings, bake, replay
+    from tools.view.window import write_png
+
+    out = _output_path(args.output, (".exr",))
+    intrinsics = _reference_numbers("--intrinsics", args.intrinsics, (4,)) if args.intrinsics else None
+    motion = _reference_numbers("--camera-motion", args.camera_motion, (3, 6)) if args.camera_motion else None
+    t = time.perf_counter()
+    shot = ph.load_photo(args.color, args.depth, args.disparity, depth_scale=args.depth_scale,
+                         disparity_scale=args.disparity_scale, intrinsics=intrinsics, focal=args.focal,
+                         pair_baseline=args.pair_baseline, doffs=args.doffs)
+    folder = Path(args.keep_usd) if args.keep_usd else Path(tempfile.mkdtemp(prefix=".minwarp-photo-", dir=out.parent))
+    try:
+        stage = ph.author_stage(shot, folder, fstop=args.fstop or 0.0, aperture=args.aperture,
+                                sensor_width_mm=args.sensor_width, focus_distance=args.focus_distance,
+                                camera_motion=motion)
+        w, h = shot.size
+        baseline = args.baseline if args.baseline is not None else shot.baseline
+        settings = BakeSettings(camera=ph.CAMERA_PATH, frame=1.0, res=(w, h), effects=args.effects, outputs=args.outputs,
+                                p=args.p, pilots=args.pilots, layers=args.layers, shading="albedo", seed=args.seed,
+                                max_samples=args.max_samples, raise_p=args.raise_p, baseline=baseline)
+        plan_path = out.with_name(out.stem + ".plan.usdc")
+        bake(stage, plan_path, settings, log=_log)
+        holes: dict = {}
+
+        def fill(images):
+            filled, masks = ph.fill_holes(images)
+            holes.update(masks)
+            return filled
+
+        info: dict = {}
+        _, _, files = replay(plan_path, out, args.backend, log=_log, post=fill, metadata=info)
+        first = next(iter(holes.values()))
+        write_png(out.with_name(out.stem + ".filled.png"), np.repeat((first * 255).astype(np.uint8)[..., None], 3, -1))
+        filled = float(np.mean([m.mean() for m in holes.values()]))
+        _say(f"photo: {args.color.name} {w}x{h}, {100 * filled:.1f} % of output pixels filled | "
+             f"{time.perf_counter() - t:.2f} s | wrote {out}, {preview_path(out).name}, {out.stem}.filled.png")
+    finally:
+        if not args.keep_usd:
+            shutil.rmtree(folder, ignore_errors=True)
+    return 0
+
+
 def cmd_view(args) -> int:
     """The shot in a window: progressive replay, output modes, click to focus (tools.view)."""
     import os
@@ -691,6 +743,39 @@ def _parser() -> argparse.ArgumentParser:
                       help="save the viewport 1:1 once the replay has finished, then exit")
     _verbosity_args(view)
     view.set_defaults(func=cmd_view, verb="view")
+
+    photo = sub.add_parser("photo", help="DOF, camera motion and views from an RGB-D photo or a stereo image")
+    photo.add_argument("color", type=Path, metavar="COLOR", help="the photo (8/16-bit: sRGB; float: linear)")
+    src = photo.add_mutually_exclusive_group(required=True)
+    src.add_argument("--depth", type=Path, default=None, help="depth map (16-bit PNG / TIFF, EXR, .npy, .npz)")
+    src.add_argument("--disparity", type=Path, default=None, help="disparity map of the left image of a rectified pair")
+    photo.add_argument("--depth-scale", type=float, default=None, help="metres per stored depth unit "
+                       "(default 1, or 1/5000 beside camera_primesense.json)")
+    photo.add_argument("--disparity-scale", type=float, default=1.0, help="pixels per stored disparity unit (default 1)")
+    photo.add_argument("--intrinsics", default=None, metavar="FX,FY,CX,CY", help="pinhole intrinsics in pixels")
+    photo.add_argument("--focal", type=float, default=None, help="focal length in pixels (principal point at the centre)")
+    photo.add_argument("--pair-baseline", type=float, default=None, help="stereo pair baseline, metres (default calib.json)")
+    photo.add_argument("--doffs", type=float, default=None, help="disparity offset, pixels (default calib.json, else 0)")
+    photo.add_argument("--effects", default="auto", help="auto | none | comma list of dof, mb")
+    photo.add_argument("--fstop", type=float, default=None, help="f-number (with --sensor-width)")
+    photo.add_argument("--aperture", type=float, default=None, help="aperture diameter, metres (instead of --fstop)")
+    photo.add_argument("--sensor-width", type=float, default=36.0, help="sensor width, mm (default 36: 35 mm equivalent)")
+    photo.add_argument("--focus-distance", type=float, default=None, help="metres (default: the median depth)")
+    photo.add_argument("--camera-motion", default=None, metavar="TX,TY,TZ[,RX,RY,RZ]",
+                       help="camera motion over the shutter, metres and degrees, camera space")
+    photo.add_argument("--outputs", default="single", help="single | stereo | lightfield:NxM")
+    photo.add_argument("--baseline", type=float, default=None, help="view baseline, metres (default: the pair's)")
+    photo.add_argument("--p", type=float, default=1.0, help="largest pixel motion per warp (default 1)")
+    photo.add_argument("--pilots", type=int, default=12, help="pilot samples (default 12)")
+    photo.add_argument("--layers", type=_positive_int, default=4, help="most LDI layers (default 4)")
+    photo.add_argument("--max-samples", type=int, default=None, help="sample budget (default 200000)")
+    photo.add_argument("--raise-p", action="store_true", help="raise --p to fit --max-samples")
+    photo.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    photo.add_argument("--backend", choices=("auto", "gl", "cpu"), default="auto", help="replay backend")
+    photo.add_argument("--keep-usd", type=Path, default=None, metavar="DIR", help="keep the photo's USD shot in DIR")
+    photo.add_argument("-o", "--output", type=Path, required=True, metavar="PATH", help="output image (.exr)")
+    _verbosity_args(photo)
+    photo.set_defaults(func=cmd_photo, verb="photo")
 
     farm = sub.add_parser("farm", help="farm jobs: an OpenJD template (bake, then replay) over a frame range")
     farm_sub = farm.add_subparsers(title="farm commands", metavar="ACTION", required=True)
