@@ -258,7 +258,7 @@ def test_sigterm_mid_write_keeps_the_previous_file(tmp_path, capsys, monkeypatch
         return 0
 
     monkeypatch.setattr(cli, "cmd_ldi", cmd)
-    rc = main(["ldi", "unused.usda", "-o", str(tmp_path / "x.exr")])
+    rc = main(["ldi", "unused.usda", "--res", "8x8", "--camera", "/c", "-o", str(tmp_path / "x.exr")])
     assert rc == 143
     assert "terminated" in capsys.readouterr().err
     assert target.read_bytes() == b"previous"
