@@ -5,9 +5,11 @@
   of the root LDI sharing :mod:`~gpu.competitors.forward`;
 - :mod:`~gpu.competitors.direct` inverse search from the root per sample (no tree);
 - :mod:`~gpu.competitors.optimum` the "theoretical optimum" lookup pass;
-- :mod:`~gpu.competitors.accum` the accumulation buffer (Haeberli and Akeley 1990): the scene's
-  meshes rasterised with moderngl once per sample.
 
-Each has the executors' ``replay(ldi, flow, plan, progressive, stats)`` except ``accum``, which
-re-renders the shot (``render(shot, effects, plan, width, height, shading, stats)``).
+Each has the executors' ``replay(ldi, flow, plan, progressive, stats)``. The accumulation buffer
+(Haeberli and Akeley 1990), which re-renders the shot instead of warping it, is
+:mod:`tools.accum`, beside the reference renderer it resembles (it needs the shot, the planner's
+camera and lights: above both ``gpu`` and ``planner``). :mod:`~gpu.competitors.warmup` compiles
+the forward competitors' kernels before a benchmark times them.
 """
+

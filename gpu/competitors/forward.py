@@ -425,16 +425,4 @@ def draw_leaves(layers: SurfaceLayers, j: int, q, leaves, counts, cap, mode: int
     return int(_count_triangles(leaves, counts, cap))
 
 
-def warmup() -> None:
-    """Compile the kernels of every forward competitor on :func:`gpu.executor.warmup_case` (numba
-    compiles on the first call), so benchmark timings exclude JIT time."""
-    from gpu.competitors.grid import GridWarp
-    from gpu.competitors.quadtree import QuadtreeWarp
-    from gpu.competitors.splat import PointSplat
-
-    case = ex.warmup_case(8, lit=False)
-    for cls in (PointSplat, GridWarp, QuadtreeWarp):
-        cls().replay(*case)
-
-
-__all__ = ["ForwardWarper", "SurfaceLayers", "DEPTH_EDGE", "EDGE_STRETCH", "MAX_EDGE", "warmup", "draw_leaves"]
+__all__ = ["ForwardWarper", "SurfaceLayers", "DEPTH_EDGE", "EDGE_STRETCH", "MAX_EDGE", "draw_leaves"]

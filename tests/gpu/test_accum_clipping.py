@@ -12,7 +12,7 @@ from tests.usd_plugin.stages import scene_of
 
 
 def test_clipped_depth_range_cuts_the_scene_range_to_the_clipping_range():
-    from gpu.competitors.accum import clipped_depth_range
+    from tools.accum import clipped_depth_range
 
     assert clipped_depth_range((7.0, 13.0), (1.0, 1e6)) == (7.0, 13.0)
     assert clipped_depth_range((7.0, 13.0), (9.0, 10.0)) == (9.0, 10.0)
@@ -33,7 +33,7 @@ def _one_sample_plan():
 
 @pytest.mark.parametrize("clipping", [None, (9.0, 100.0), (1.0, 10.0), (8.5, 11.5)])
 def test_accum_pass_is_the_clipped_ldi_front_layer(gl_ctx, clipping):
-    from gpu.competitors.accum import AccumRenderer
+    from tools.accum import AccumRenderer
 
     scene = scene_of(clipped_stage(clipping))
     ldi = render_ldi(scene.snapshot(1.0), RES, RES, 1, "albedo")

@@ -1,4 +1,4 @@
-"""The accumulation-buffer competitor (gpu/competitors/accum.py; paper §6.2, Table 1 "accum"):
+"""The accumulation-buffer competitor (tools/accum.py; paper §6.2, Table 1 "accum"):
 its thin-lens matrix, its geometry against the root LDI, its image against the reference."""
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ def _camera(f_stop: float) -> CameraState:
 @pytest.mark.parametrize("f_stop, lens, view", [(0.0, (0.0, 0.0), (0.0, 0.0)), (1.4, (0.6, -0.3), (0.0, 0.0)),
                                                 (2.0, (-0.2, 0.7), (1.5, -0.4))])
 def test_projection_matrix_is_the_thin_lens_projection(f_stop, lens, view):
-    from gpu.competitors.accum import projection_matrix, screen_from_clip
+    from tools.accum import projection_matrix, screen_from_clip
 
     cam = ThinLensCamera(_camera(f_stop), 96, 64)
     rng = np.random.default_rng(0)
@@ -55,7 +55,7 @@ def cubes(tmp_path_factory):
 
 @pytest.fixture
 def renderer(gl_ctx):
-    from gpu.competitors.accum import AccumRenderer
+    from tools.accum import AccumRenderer
 
     r = AccumRenderer(gl_ctx, shadow_size=512)
     yield r
@@ -100,7 +100,7 @@ def _ssim(img, ref):
 
 
 def test_lit_motion_blur_and_soft_shadows_match_the_reference(cubes, gl_ctx):
-    from gpu.competitors.accum import AccumRenderer
+    from tools.accum import AccumRenderer
     from planner.plan import make_plan
     from tools.reference import render_reference
 

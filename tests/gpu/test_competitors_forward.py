@@ -12,7 +12,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from gpu.competitors.forward import warmup
+from gpu.competitors.warmup import warmup_forward as warmup
 from gpu.competitors.grid import GridWarp
 from gpu.competitors.quadtree import QuadtreeWarp
 from gpu.competitors.splat import PointSplat

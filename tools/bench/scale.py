@@ -107,7 +107,7 @@ def run_case(case: ScaleCase, out: Path) -> dict:
     import examples
     import numba
 
-    from gpu.competitors.forward import warmup as warm_forward
+    from gpu.competitors.warmup import warmup_forward as warm_forward
     from gpu.competitors.optimum import OptimumPass
     from gpu.cpu import CpuExecutor, warmup
     from planner.plan import make_plan
@@ -181,7 +181,7 @@ def compile_times() -> dict:
 
 def _compile_probe() -> dict:
     t = time.perf_counter()
-    from gpu.competitors.forward import warmup as warm_forward
+    from gpu.competitors.warmup import warmup_forward as warm_forward
     from gpu.cpu import warmup
 
     t_import = time.perf_counter() - t

@@ -20,8 +20,7 @@
 
 from __future__ import annotations
 
-import contextlib
-import io
+from pathlib import Path
 
 import numpy as np
 
@@ -120,17 +119,15 @@ def memory(run) -> dict:
 
 
 def _run_cli(argv) -> tuple[int, str]:
-    """(exit code, last line on stderr) of ``minwarp argv``."""
-    from tools import cli
+    """(exit code, last line on stderr) of ``minwarp argv``, run as a user runs it (a process of
+    its own: the bench sits below the command line, which runs it)."""
+    import subprocess
+    import sys
 
-    err = io.StringIO()
-    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-        try:
-            code = cli.main(argv)
-        except SystemExit as e:  # argparse rejects some values itself
-            code = e.code
-    lines = [ln for ln in err.getvalue().splitlines() if ln.strip() and "skipped" not in ln]
-    return code, lines[-1] if lines else ""
+    proc = subprocess.run([sys.executable, "-m", "tools.cli", *[str(a) for a in argv]], capture_output=True,
+                          text=True, cwd=str(Path(__file__).resolve().parents[2]))
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip() and "skipped" not in ln]
+    return proc.returncode, lines[-1] if lines else ""
 
 
 def near_plane(workdir, near: float = 0.05) -> dict:

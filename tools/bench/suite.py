@@ -242,7 +242,7 @@ def run_scene(scene: BenchScene, cfg: BenchConfig, log=print, gl_ctx=None) -> Sc
                                 "search": st.get("search_ms_per_sample", float("nan"))}
 
     if gl_ctx is not None:
-        from gpu.competitors.accum import AccumRenderer
+        from tools.accum import AccumRenderer
 
         acc = AccumRenderer(ctx=gl_ctx, premultiplied=True)
         acc.render(shot, effects, prefix_plan(plan, min(2, plan.n_samples)), 16, 16, "lit")  # compile, untimed
@@ -339,7 +339,7 @@ def _raytrace_rows(run, shot, effects, w, h, minwarp, row, render_reference):
 
 def warmup(log=print):
     """Compile every numba kernel before anything is timed."""
-    from gpu.competitors.forward import warmup as warm_forward
+    from gpu.competitors.warmup import warmup_forward as warm_forward
     from gpu.cpu import warmup as warm_cpu
 
     t = time.perf_counter()
