@@ -175,10 +175,10 @@ def slow_replay_warning(predicted: float, plan, executor: str, res: tuple[int, i
             f"or --progressive")
 
 
-def make_executor(backend: str, on_sample=None, tolerance: float | None = None):
+def make_executor(backend: str, on_step=None, tolerance: float | None = None):
     """An executor for ``backend`` ('auto': GL on a hardware GPU, else the CPU executor).
-    ``on_sample(state)``: the CPU executor's per-step callback (progress); GL gets none (it would
-    read every step back)."""
+    ``on_step(done)``: called after each replayed step with the steps done (progress; it costs
+    the replay nothing, unlike ``on_sample``, whose full-frame states need the whole flow)."""
     if backend not in BACKENDS:
         raise MinwarpError(f"--backend {backend!r}: expected one of {', '.join(BACKENDS)}")
     if backend in ("gl", "auto"):
@@ -193,21 +193,26 @@ def make_executor(backend: str, on_sample=None, tolerance: float | None = None):
         if ctx is not None and (backend == "gl" or not is_software(ctx)):
             from gpu.runtime import GlExecutor
 
-            return GlExecutor(ctx, premultiplied=True, tolerance=tolerance)
+            return GlExecutor(ctx, premultiplied=True, tolerance=tolerance, on_step=on_step)
         if ctx is not None:
             ctx.release()
     from gpu.cpu import CpuExecutor
 
-    return CpuExecutor(premultiplied=True, on_sample=on_sample, tolerance=tolerance)
+    return CpuExecutor(premultiplied=True, on_step=on_step, tolerance=tolerance)
 
 
-def replay(plan_path, out_path, backend: str = "auto", progressive: float = 1.0, log=print,
-           tolerance: float | None = None):
+def replay(plan_path, out_path, backend: str = "auto", progressive: float = 1.0, log=print, frame=None,
+           post=None, metadata: dict | None = None, tolerance: float | None = None):
     """Plan file → output images at ``out_path``; returns (seconds per stage, stats, files).
+
+    Files are numbered by the plan's shot frame (:mod:`gpu.outputs`); ``frame``: the frame the
+    caller expects the plan to hold (``replay --frames``), an error when it holds another.
+    ``post(images) -> images``: applied to the frame's images before they are written (``minwarp
+    photo`` fills holes); ``metadata``: more header items (read after ``post`` ran).
     ``tolerance``: the stop rule's target on a plan with nested levels (None: the plan's)."""
     from flowschema import usd_io
     from gpu.executor import n_progressive_steps
-    from gpu.outputs import crop_guard_band, write_outputs
+    from gpu.outputs import camera_matrices, crop_guard_band, write_outputs
     from planner.progress import Progress
 
     if not 0.0 < progressive <= 1.0:
@@ -215,6 +220,8 @@ def replay(plan_path, out_path, backend: str = "auto", progressive: float = 1.0,
     seconds: dict[str, float] = {}
     t = time.perf_counter()
     ldi, flow, plan, meta = usd_io.read_plan(plan_path, ldi_fields="replay")  # no channel the executors never read
+    if frame is not None and float(frame) != float(ldi.frame):
+        raise MinwarpError(f"{plan_path}: holds frame {ldi.frame:g}, not frame {float(frame):g}")
     seconds["read"], t = time.perf_counter() - t, time.perf_counter()
     steps = n_progressive_steps(plan.n_samples, progressive)
     progress = Progress("replay", steps, log, unit="samples")
@@ -222,7 +229,7 @@ def replay(plan_path, out_path, backend: str = "auto", progressive: float = 1.0,
         from planner.plan import check_tolerance
 
         tolerance = check_tolerance(tolerance)
-    executor = make_executor(backend, on_sample=lambda state: progress.update(progress.done + 1), tolerance=tolerance)
+    executor = make_executor(backend, on_step=progress.update, tolerance=tolerance)
     predicted = predict_replay_seconds(plan, flow.n_layers, ldi.height, ldi.width, executor.name, progressive)
     warning = slow_replay_warning(predicted, plan, executor.name, (ldi.width, ldi.height))
     if warning:
@@ -243,10 +250,16 @@ def replay(plan_path, out_path, backend: str = "auto", progressive: float = 1.0,
     progress.close()
     seconds["replay"], t = time.perf_counter() - t, time.perf_counter()
     images = crop_guard_band(images, ldi.guard_band)  # the frame inside the LDI's guard band (planner.guard)
-    files = write_outputs(out_path, images, plan.outputs, premultiplied=True, metadata={
+    if post is not None:
+        images = post(images)
+    shot_frame = int(ldi.frame) if float(ldi.frame).is_integer() else None
+    width, height = ldi.frame_size
+    camera = camera_matrices(ldi.camera, width, height, ldi.guard_band)
+    files = write_outputs(out_path, images, plan.outputs, premultiplied=True, shot_frame=shot_frame, camera=camera,
+                          metadata={
         "minwarp:plan": str(plan_path), "minwarp:backend": executor.name, "minwarp:samples": plan.n_samples,
-        "minwarp:progressive": progressive, "minwarp:guard_band": ldi.guard_band,
-        **_estimate_metadata(stats),
+        "minwarp:progressive": progressive, "minwarp:guard_band": ldi.guard_band, "minwarp:frame": ldi.frame,
+        **_estimate_metadata(stats), **(metadata or {}),
     })
     seconds["write"] = time.perf_counter() - t
     per = 1000.0 * seconds["replay"] / max(1, stats.get("steps", plan.n_samples))
