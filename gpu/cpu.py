@@ -640,7 +640,9 @@ class CpuExecutor:
     ``search``: 'occlusion' (Alg. 2) or 'direct' (Alg. 1); ``sort_layers``: per-pixel layer
     sorting (§5.3.3); ``subpixel``: sub-pixel colour fetch; ``skip_tiles``: use the plan's tile
     clusters (False searches every tile at every step); ``on_sample(state)``: called after each
-    step with a :class:`SampleState`; ``threads``: numba threads (None: numba's default, one
+    step with a :class:`SampleState` (full-frame: the whole flow is then requested at every
+    step, for tests and tools); ``on_step(done)``: called after each step with the number of
+    steps done, at no cost to the replay (progress); ``threads``: numba threads (None: numba's default, one
     thread for frames up to :data:`SMALL_WORK` pixel-layers);
     ``premultiplied``: premultiply RGB by alpha in the result (default straight RGB);
     ``tolerance``: the stop rule's target on a plan with nested levels (None: the plan's, 0: every
@@ -651,7 +653,8 @@ class CpuExecutor:
 
     def __init__(self, search: str = "occlusion", sort_layers: bool = True, subpixel: bool = True,
                  skip_tiles: bool = True, on_sample: Callable[[SampleState], None] | None = None,
-                 threads: int | None = None, premultiplied: bool = False, tolerance: float | None = None):
+                 threads: int | None = None, premultiplied: bool = False, tolerance: float | None = None,
+                 on_step: Callable[[int], None] | None = None):
         if search not in SEARCH_MODES:
             raise ValueError(f"search must be one of {SEARCH_MODES}, got {search!r}")
         self.search = search
@@ -659,6 +662,7 @@ class CpuExecutor:
         self.subpixel = subpixel
         self.skip_tiles = skip_tiles
         self.on_sample = on_sample
+        self.on_step = on_step
         self.threads = threads
         self.premultiplied = premultiplied
         self.tolerance = tolerance
@@ -777,6 +781,8 @@ class CpuExecutor:
             pool.accumulate_now(slots, act, n_tx, h, w, acc)
             if self.on_sample is not None:
                 self.on_sample(self._state(step, plan, scene, slots, pool, cand, active))
+            if self.on_step is not None:
+                self.on_step(steps_done)
             for r in step.release:
                 pool.release(states.pop(r), n_tx, h, w, acc)
             if step.keep:

@@ -19,21 +19,29 @@ Layout
         left (parallel viewing). With a ``single`` output too, the pair goes to
         ``BASE.stereo.exr`` / ``.png`` instead.
     ``lightfield`` (``view_<i>_<j>``, i < n along ``view_u``, j < m along ``view_v``)
-        One EXR per view, ``BASE.view_<i>_<j>.exr``, and a quilt ``BASE.quilt.png``: n columns
+        One EXR per view, ``BASE.view_<i>_<j>.exr`` (with ``view`` = its name and ``multiView`` =
+        all of them in quilt order), and a quilt ``BASE.quilt_qs<n>x<m>a<aspect>.png`` named as
+        Looking Glass software expects (:func:`quilt_suffix`; aspect = W / H of a view): n columns
         by m rows of tiles in the standard (Looking Glass) quilt order, view index
         ``k = j * n + i`` filling rows left to right starting at the **bottom-left** tile and
         moving up: view (i, j) is at column i, row j counted from the bottom of the image
         (``view_u`` left to right, ``view_v`` bottom to top). The tiles are the sRGB previews
         of the views; the PNG carries ``minwarp:quilt = "<n>x<m>"`` and ``minwarp:quilt_order``.
     ``upsample`` (``frame_<j:04d>``) and any output with a ``frame`` param
-        A frame sequence, frame j numbered ``first_frame + j`` (1-based by default) with ``####``
-        padding (or as many digits as there are ``#``): ``BASE.0001.exr`` + ``BASE.0001.png``,
-        ... If ``path`` already holds a run of ``#``, the number replaces it there
-        (``shot_####.exr`` → ``shot_0001.exr``). Combined with views, each kind keeps its layout
+        A frame sequence. With the shot frame F known (``shot_frame``, what ``minwarp replay``
+        passes), frame j of K is the *sub-frame* ``F_<j + 1>``, the sub-frame number padded to
+        the digits of K: ``BASE.0012_1.exr`` ... ``BASE.0012_8.exr`` for ``upsample:8`` of frame
+        12. Names sort in time order (all of frame 12's sub-frames before frame 13's) and never
+        collide with another frame's files. Without a shot frame (hand-made plans), frame j is
+        numbered ``first_frame + j`` (1-based by default). The frame is padded to 4 digits, or to
+        the width of a frame token in ``path`` (``####``, one ``#`` per digit, ``%04d``, ``$F4``;
+        :mod:`flowschema.frames`), which it replaces there (``shot_####.exr`` →
+        ``shot_0012_1.exr``); a single output with a token in ``path`` gets the shot frame
+        (``shot.####.exr`` → ``shot.0012.exr``). Combined with views, each kind keeps its layout
         per frame: a stereo sequence is one multi-view EXR per frame (``BASE.0001.exr`` with
         views left / right, or ``BASE.stereo.0001.exr`` next to a single sequence); a light
         field sequence is one sequence per view name, ``BASE.view_<i>_<j>.0001.exr``, and a quilt
-        per frame ``BASE.quilt.0001.png``. The qualifier goes right before the frame number:
+        per frame ``BASE.quilt.0001_qs<n>x<m>a<aspect>.png``. The qualifier goes right before the frame number:
         ``PREFIX####SUFFIX`` → ``PREFIX<q>.####SUFFIX`` (a ``.`` is put between when the prefix
         does not end in ``.``, ``_`` or ``-``).
 
@@ -74,8 +82,8 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 
-from flowschema import atomic
-from flowschema.images import LINEAR_COLORSPACE, encode_exr, encode_png, preview_path, write_images
+from flowschema import atomic, frames
+from flowschema.images import LINEAR_COLORSPACE, encode_exr, encode_png, preview_path, set_attribute, write_images
 from flowschema.plan import OutputSpec
 from usd_plugin.errors import MinwarpError
 
@@ -85,7 +93,6 @@ QUILT_ORDER = "row-major from the bottom-left tile: view (i, j) at column i, row
 
 _FRAME_RE = re.compile(r"^(?:(.*)_)?frame_(\d+)$")
 _VIEW_RE = re.compile(r"^view_(\d+)_(\d+)$")
-_HASHES = re.compile(r"#+")
 
 
 # ----------------------------------------------------------------------------- public API
@@ -93,9 +100,13 @@ _HASHES = re.compile(r"#+")
 
 def write_outputs(path, images: dict[str, np.ndarray], outputs: tuple[OutputSpec, ...],
                   metadata: dict | None = None, *, premultiplied: bool = False,
-                  first_frame: int = 1) -> list[Path]:
+                  first_frame: int = 1, shot_frame: int | None = None,
+                  camera: dict[str, np.ndarray] | None = None) -> list[Path]:
     """Write ``images`` in the layout of ``outputs`` (module doc); the files written, in order.
 
+    Every EXR carries ``Software`` (the minwarp release) and ``camera``'s matrices when given
+    (``worldToCamera``, ``worldToNDC``: :func:`camera_matrices`); light-field views carry
+    ``view`` (their name) and ``multiView`` (every view of the grid, in quilt order).
     Raises :class:`MinwarpError` for a missing image, a wrong shape, unknown kinds, an
     incomplete stereo pair or light-field grid, and a bad ``path``; nothing is left behind.
     """
@@ -109,14 +120,15 @@ def write_outputs(path, images: dict[str, np.ndarray], outputs: tuple[OutputSpec
     alpha = "premultiplied" if premultiplied else "straight"
     has_single = any(g[0] == "single" for g in groups)
     sequence = any(g[1] is not None for g in groups)
-    names = _Names(target, sequence, first_frame)
+    sub_width = len(str(1 + max((g[1] for g in groups if g[1] is not None), default=0)))
+    names = _Names(target, sequence, first_frame, shot_frame, sub_width)
 
     jobs: list[tuple[Path, object]] = []  # (final path, write(tmp) callable)
     for kind, frame, specs in groups:
-        def header(spec: OutputSpec) -> dict[str, str]:
+        def header(spec: OutputSpec) -> dict:
             return {**meta, "minwarp:output": spec.name, "minwarp:kind": spec.kind,
                     "minwarp:params": json.dumps(spec.params, sort_keys=True, default=str),
-                    "minwarp:alpha": alpha}
+                    "minwarp:alpha": alpha, "Software": f"minwarp {_version()}", **(camera or {})}
 
         if kind == "single":
             for spec in specs:
@@ -132,17 +144,63 @@ def write_outputs(path, images: dict[str, np.ndarray], outputs: tuple[OutputSpec
             jobs.append((preview_path(exr), _png_job(sbs)))
         else:  # lightfield
             (n, m), cells = specs
-            for (i, j), spec in sorted(cells.items(), key=lambda c: (c[0][1], c[0][0])):
+            order = sorted(cells.items(), key=lambda c: (c[0][1], c[0][0]))  # quilt order: k = j n + i
+            all_views = [f"view_{i}_{j}" for (i, j), _ in order]
+            for (i, j), spec in order:
                 exr = names.file(f"view_{i}_{j}", frame, target.suffix)
-                jobs.append((exr, _exr_job(pixels[spec.name], header(spec))))
+                jobs.append((exr, _exr_job(pixels[spec.name], {**header(spec), "view": f"view_{i}_{j}",
+                                                                "multiView": all_views})))
             quilt = quilt_image({ij: _over_black(pixels[s.name], premultiplied) for ij, s in cells.items()}, n, m)
-            jobs.append((names.file("quilt", frame, ".png"),
-                         _png_job(quilt, {"minwarp:quilt": f"{n}x{m}", "minwarp:quilt_order": QUILT_ORDER})))
+            h, w = pixels[order[0][1].name].shape[:2]
+            png = names.file("quilt", frame, ".png")
+            png = png.with_name(png.stem + quilt_suffix(n, m, w, h) + png.suffix)
+            jobs.append((png, _png_job(quilt, {"minwarp:quilt": f"{n}x{m}", "minwarp:quilt_order": QUILT_ORDER})))
 
     finals = [p for p, _ in jobs]
     if len(set(finals)) != len(finals):
         raise MinwarpError(f"{target}: outputs {', '.join(o.name for o in outputs)} map to the same file")
     return atomic.commit(jobs)
+
+
+def quilt_suffix(n: int, m: int, width: int, height: int) -> str:
+    """Looking Glass quilt naming, ``_qs<columns>x<rows>a<aspect>`` (aspect = width / height of
+    one view), which Looking Glass software reads to split the quilt: ``lf.quilt_qs5x9a0.75.png``."""
+    return f"_qs{n}x{m}a{width / height:.4g}"
+
+
+def camera_matrices(camera, width: int, height: int, guard: float = 0.0) -> dict[str, np.ndarray]:
+    """``worldToCamera`` and ``worldToNDC`` of a ``W x H`` frame seen by ``camera``
+    (:class:`usd_plugin.snapshot.CameraState`; the LDI's camera, widened by ``guard`` pixels a side
+    when the LDI has a guard band): (4, 4) float64 in the row-vector convention of Imath and
+    OpenEXR (``p' = p M``). Camera space is USD's (right-handed, looking down -Z); NDC is the
+    OpenGL one of ``Gf.Frustum.ComputeProjectionMatrix`` (x, y, z in [-1, 1] after the divide
+    by w; x = -1 the left edge of the frame, y = -1 its bottom)."""
+    from pxr import Gf
+
+    g = float(guard)
+    scale = width / (width + 2.0 * g)  # the frame's share of the widened film back
+    h_ap = camera.horizontal_aperture * scale
+    v_ap = h_ap * height / width
+    cam = Gf.Camera()
+    cam.projection = Gf.Camera.Perspective
+    cam.focalLength = camera.focal_length * 10.0  # Gf.Camera wants tenths of a scene unit, as USD
+    cam.horizontalAperture = h_ap * 10.0
+    cam.verticalAperture = v_ap * 10.0
+    cam.horizontalApertureOffset = camera.horizontal_aperture_offset * 10.0
+    cam.verticalApertureOffset = camera.vertical_aperture_offset * 10.0
+    cam.clippingRange = Gf.Range1f(*camera.clipping_range)
+    projection = np.array(cam.frustum.ComputeProjectionMatrix(), np.float64)
+    world_to_camera = np.linalg.inv(np.asarray(camera.world_from_camera, np.float64)).T  # row vectors
+    return {"worldToCamera": world_to_camera, "worldToNDC": world_to_camera @ projection}
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("minwarp")
+    except PackageNotFoundError:
+        return "unknown"
 
 
 def crop_guard_band(images: dict[str, np.ndarray], guard: int) -> dict[str, np.ndarray]:
@@ -196,10 +254,7 @@ def _check_path(path) -> Path:
     p = Path(path)
     if p.suffix.lower() != ".exr":
         raise MinwarpError(f"{p}: the output path must end in .exr")
-    if "#" in str(p.parent):
-        raise MinwarpError(f"{p}: '#' frame padding belongs in the file name, not the folder")
-    if len(_HASHES.findall(p.name)) > 1:
-        raise MinwarpError(f"{p}: more than one run of '#' in the file name")
+    frames.frame_path(p, 0)  # one frame token at most, and only in the file name
     if p.is_dir():
         raise MinwarpError(f"{p}: is a folder")
     for parent in p.parents:
@@ -326,31 +381,39 @@ def _meta_strings(metadata: dict | None) -> dict[str, str]:
 
 @dataclass
 class _Names:
-    """File names from the target: qualifier ``q`` (view / 'stereo' / 'quilt') and frame."""
+    """File names from the target: qualifier ``q`` (view / 'stereo' / 'quilt') and frame (module doc)."""
 
     target: Path
     sequence: bool
     first_frame: int
+    shot_frame: int | None
+    sub_width: int
 
     def file(self, q: str | None, frame: int | None, suffix: str) -> Path:
         name = self.target.name
         stem = name[: -len(self.target.suffix)]
-        hashes = _HASHES.search(stem)
-        if frame is None:
-            if hashes:
-                raise MinwarpError(f"{self.target}: '#' frame padding in the path, but the outputs are not a frame sequence")
+        token = frames.frame_token(stem)
+        if frame is None and (token is None or self.shot_frame is None):
+            if token:
+                raise MinwarpError(f"{self.target}: a frame token in the path, but the outputs are not a frame "
+                                   "sequence and the shot frame is unknown")
             return self.target.with_name(stem + (f".{q}" if q else "") + suffix)
-        if hashes is None:
+        if token is None:
             prefix, width, rest = stem + ".", 4, ""
         else:
-            prefix, width, rest = stem[: hashes.start()], hashes.end() - hashes.start(), stem[hashes.end():]
+            prefix, width, rest = stem[: token.start()], frames.token_width(token.group(0)), stem[token.end():]
         if q:
             sep = "" if (not prefix or prefix[-1] in "._-") else "."
             prefix = f"{prefix}{sep}{q}."
-        number = self.first_frame + frame
-        if number < 0:
-            raise MinwarpError(f"{self.target}: frame number {number} is negative")
-        return self.target.with_name(f"{prefix}{number:0{width}d}{rest}{suffix}")
+        if self.shot_frame is not None:
+            number = frames.format_frame(self.shot_frame, width)
+            if frame is not None:
+                number += f"_{frame + 1:0{self.sub_width}d}"
+        else:
+            if self.first_frame + frame < 0:
+                raise MinwarpError(f"{self.target}: frame number {self.first_frame + frame} is negative")
+            number = f"{self.first_frame + frame:0{width}d}"
+        return self.target.with_name(f"{prefix}{number}{rest}{suffix}")
 
 
 # ----------------------------------------------------------------------------- writing
@@ -388,7 +451,7 @@ def _multiview_job(views: list[tuple[str, np.ndarray, dict[str, str]]]):
             spec.attribute("oiio:subimagename", view)
             spec.attribute("view", view)
             for k, v in header.items():
-                spec.attribute(k, str(v))
+                set_attribute(spec, k, v)
             specs.append(spec)
         write_images(tmp, specs, [np.ascontiguousarray(v[1], np.float32) for v in views])
 

@@ -96,13 +96,14 @@ class GlExecutor:
     plus ``tolerance`` (the stop rule of nested levels, :class:`gpu.executor.StopRule`; None:
     the plan's) and ``ctx``: a moderngl context (default: :func:`gpu.context.create_context`, created on
     first use and kept). ``on_sample(state)`` receives a :class:`gpu.cpu.SampleState` read back
-    from the GPU after every step (slow; for tests and tools)."""
+    from the GPU after every step (slow; for tests and tools); ``on_step(done)`` the number of
+    steps done, read back nothing (progress)."""
 
     name = "gl"
 
     def __init__(self, ctx=None, search: str = "occlusion", sort_layers: bool = True, subpixel: bool = True,
                  skip_tiles: bool = True, on_sample: Callable | None = None, premultiplied: bool = False,
-                 tolerance: float | None = None):
+                 tolerance: float | None = None, on_step: Callable[[int], None] | None = None):
         if search not in SEARCH_MODES:
             raise ValueError(f"search must be one of {SEARCH_MODES}, got {search!r}")
         self._ctx = ctx
@@ -112,6 +113,7 @@ class GlExecutor:
         self.subpixel = subpixel
         self.skip_tiles = skip_tiles
         self.on_sample = on_sample
+        self.on_step = on_step
         self.premultiplied = premultiplied
         self.tolerance = tolerance
         self._programs: dict = {}
@@ -487,6 +489,8 @@ class _Replay:
                 timing[key] += b - a
             if self.o.on_sample is not None:
                 self.o.on_sample(self.read_state(i, step.parent, cur, active))
+            if self.o.on_step is not None:
+                self.o.on_step(steps_done)
             for r in step.release:
                 buf = states.pop(r, None)
                 if buf is not None and buf is not self.root_set:

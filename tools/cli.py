@@ -2,13 +2,16 @@
 
 Exit codes: 0 success; 1 internal error (a bug: the traceback is shown); 2 a user error (bad
 file, prim, attribute or flag) or the environment's (a full disk, a read-only folder, too little
-memory): one line ``minwarp: ...`` on stderr, no output file left; 130 interrupted; 141 the
+memory): one line ``minwarp: ...`` on stderr, no output file left; 3 some frames of a
+``--frames`` range failed (the others were written, :mod:`tools.farm.run`); 130 interrupted
+(SIGINT), 143 terminated (SIGTERM: a farm's cancel; nothing half-written is left); 141 the
 reader of standard output went away (``minwarp info plan.usdc | head -1``).
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 from pathlib import Path
@@ -16,13 +19,18 @@ from pathlib import Path
 
 def main(argv: list[str] | None = None) -> int:
     parser = _parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra and getattr(args, "verb", None) != "farm":
+        parser.parse_args(argv)  # the usual usage error (exit 2) for an unknown flag
+    args.extra = extra
     # imported after parsing, so that --help and usage errors never load USD (usd_plugin imports pxr)
     global EXIT_USER_ERROR, MinwarpError
     from usd_plugin.errors import EXIT_USER_ERROR, MinwarpError
     if not getattr(args, "func", None):
         parser.print_help()
         return EXIT_USER_ERROR
+    _set_verbosity(args)
+    previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         return _run(args)
     except MinwarpError as err:
@@ -31,6 +39,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("minwarp: interrupted", file=sys.stderr)
         return 130
+    except Terminated:
+        print("minwarp: terminated", file=sys.stderr)
+        return EXIT_TERMINATED
     except BrokenPipeError:
         _drop_stdout()
         return EXIT_BROKEN_PIPE
@@ -41,20 +52,111 @@ def main(argv: list[str] | None = None) -> int:
     except MemoryError:
         print("minwarp: out of memory: lower --res, --layers or --pilots, or free memory", file=sys.stderr)
         return EXIT_USER_ERROR
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 EXIT_BROKEN_PIPE = 141
+EXIT_TERMINATED = 128 + signal.SIGTERM
+
+
+class Terminated(BaseException):
+    """SIGTERM arrived (a farm cancelling the task): unwinds like KeyboardInterrupt, so the writes
+    in flight remove their temporaries (:mod:`flowschema.atomic`) and nothing half-written stays."""
+
+
+def _terminate(signum, frame) -> None:
+    raise Terminated()
+
+
+#: -q: only warnings and errors; default: one summary line per file written; -v: progress lines from
+#: the first second of every stage
+VERBOSITY = 1
+
+
+def _set_verbosity(args) -> None:
+    global VERBOSITY
+    VERBOSITY = 1 + int(getattr(args, "verbose", 0) or 0) - int(getattr(args, "quiet", 0) or 0)
+    if VERBOSITY >= 2:
+        import planner.progress
+
+        planner.progress.QUIET_SECONDS = 0.0
+
+
+def _say(message: str) -> None:
+    """A result line on stdout (``wrote ...``), silenced by ``-q``."""
+    if VERBOSITY >= 1:
+        print(message, flush=True)
 
 
 def _run(args) -> int:
     """The verb, inside :func:`usd_plugin.loading.strict_loading` when ``--strict`` was given (every
-    stage it opens then refuses missing sublayers, references, payloads and textures)."""
+    stage it opens then refuses missing sublayers, references, payloads and textures), over the
+    ``--frames`` range when given (:mod:`tools.farm.run`), with progress shown as ``--progress``
+    says (:mod:`tools.farm.report`)."""
+    if hasattr(args, "render_settings"):
+        _strict(args, lambda: _apply_render_settings(args))
+    if not hasattr(args, "progress"):  # plan, info, bench, farm, view: plain progress lines
+        return _strict(args, lambda: int(args.func(args) or 0))
+    from tools.farm.report import Reporter, resolve_mode
+    from tools.farm.run import run_frames
+
+    mode = "none" if VERBOSITY < 1 else resolve_mode(args.progress)
+    n = len(_frames_of(args)) if args.frames else 1
+    reporter = Reporter(mode, args.verb, n)
+    if args.frames:
+        return _strict(args, lambda: run_frames(args, lambda a: args.func(a), say=_say, reporter=reporter))
+
+    def one() -> int:
+        with reporter.watch():
+            rc = int(args.func(args) or 0)
+        reporter.finished()
+        return rc
+
+    return _strict(args, one)
+
+
+DEFAULT_RESOLUTION = (256, 256)
+
+
+def _apply_render_settings(args) -> int:
+    """``--res`` and ``--camera`` from the stage's RenderSettings where the command line leaves
+    them (:mod:`usd_plugin.render_settings`); ``--res`` falls back to :data:`DEFAULT_RESOLUTION`."""
+    if args.res is not None and args.camera is not None and args.render_settings is None:
+        return 0
+    from usd_plugin.loading import open_stage
+    from usd_plugin.render_settings import read_render_settings
+
+    stage, _ = open_stage(args.scene)
+    found = read_render_settings(stage, args.render_settings)
+    if found is not None:
+        used = []
+        if args.res is None:
+            args.res = found.resolution
+            used.append(f"{found.resolution[0]}x{found.resolution[1]}")
+        if args.camera is None and found.camera:
+            args.camera = found.camera
+            used.append(f"camera {found.camera}")
+        if used:
+            _err(f"minwarp: {' and '.join(used)} from {found.path}")
+    if args.res is None:
+        args.res = DEFAULT_RESOLUTION
+    return 0
+
+
+def _frames_of(args) -> tuple[int, ...]:
+    from flowschema.frames import parse_frames
+
+    return parse_frames(args.frames)
+
+
+def _strict(args, work) -> int:
     if not getattr(args, "strict", False):
-        return int(args.func(args) or 0)
+        return work()
     from usd_plugin.loading import strict_loading
 
     with strict_loading():
-        return int(args.func(args) or 0)
+        return work()
 
 
 def _drop_stdout() -> None:
@@ -92,7 +194,7 @@ def cmd_ldi(args) -> int:
     ldi.write_exr(out)
     t3 = time.perf_counter()
     rays = width * height * ldi.layer_count
-    print(
+    _say(
         f"wrote {out}: {ldi.layer_count} layers, {width}x{height}, {len(ldi.light_paths)} lights, "
         f"{snap.triangle_count} triangles | load {t1 - t0:.2f} s, LDI {t2 - t1:.2f} s "
         f"({rays / max(t2 - t1, 1e-9) / 1e6:.2f} M layer-rays/s), write {t3 - t2:.2f} s"
@@ -129,7 +231,7 @@ def cmd_reference(args) -> int:
     _print_warnings(shot.scene.warnings)
     effects = resolve_effects(shot, shot.camera, shot.frame, args.effects, args.shading)
     for effect, reason in effects.skipped:
-        print(f"minwarp: {effect} off: {reason}", file=sys.stderr)
+        _err(f"minwarp: {effect} off: {reason}")
     t1 = time.perf_counter()
     result = render_reference(
         shot, shot.camera, shot.frame, width, height, args.spp, effects, args.shading, args.seed,
@@ -152,13 +254,19 @@ def cmd_reference(args) -> int:
         meta["minwarp:time_window"] = list(window)
     if time_filter != "box":
         meta["minwarp:shutter"] = list(time_filter) if isinstance(time_filter, tuple) else time_filter
-    write_outputs(out, {"beauty": result.rgba}, (OutputSpec("beauty", "single"),), meta, premultiplied=True)
-    print(
+    write_outputs(out, {"beauty": result.rgba}, (OutputSpec("beauty", "single"),), meta, premultiplied=True,
+                  shot_frame=_whole(shot.frame))
+    _say(
         f"wrote {out} and {preview_path(out).name}: {width}x{height}, {args.spp} spp, effects "
         f"{meta['minwarp:effects']} | load {t1 - t0:.2f} s, trace {result.seconds:.2f} s "
         f"({result.rays / max(result.seconds, 1e-9) / 1e6:.2f} M samples/s, {result.time_steps} time steps)"
     )
     return 0
+
+
+def _whole(frame) -> int | None:
+    """``frame`` as an int when it is a whole number (files are numbered by whole frames), else None."""
+    return int(frame) if frame is not None and float(frame).is_integer() else None
 
 
 def _reference_numbers(flag: str, text: str, counts: tuple[int, ...]) -> tuple[float, ...]:
@@ -170,7 +278,8 @@ def _reference_numbers(flag: str, text: str, counts: tuple[int, ...]) -> tuple[f
     except ValueError:
         values = ()
     if len(values) not in counts or not all(math.isfinite(v) for v in values):
-        want = {"--view": "U or U,V", "--time-window": "T0,T1", "--frame-tent": "C,H"}[flag]
+        want = {"--view": "U or U,V", "--time-window": "T0,T1", "--frame-tent": "C,H", "--intrinsics": "FX,FY,CX,CY",
+                "--camera-motion": "TX,TY,TZ or TX,TY,TZ,RX,RY,RZ"}[flag]
         raise MinwarpError(f"{flag} {text}: expected {want} (finite numbers)")
     return values
 
@@ -193,7 +302,7 @@ def cmd_flow(args) -> int:
     usd_io.write_flow(out, ldi, model, args.scene, precision=args.precision)
     seconds["write"] = time.perf_counter() - t
     n_shadow = sum(src.startswith("shadow") for src in model.layer_sources)
-    print(
+    _say(
         f"wrote {out}: domain [{', '.join(domain.names) or 'none'}], {model.n_pilots} pilots, "
         f"{ldi.layer_count} LDI layers + {n_shadow} shadow layers, cond {model.condition_number:.2e} "
         f"(a = {model.kernel_scale:g}) | " + ", ".join(f"{k} {v:.2f} s" for k, v in seconds.items())
@@ -226,7 +335,7 @@ def cmd_plan(args) -> int:
     t3 = time.perf_counter()
     stages = ", ".join(f"{k} {v:.3f}" for k, v in plan.planning_seconds.items())
     size = sum(os.path.getsize(f) for f in out.parent.glob(out.stem + ".*") if f.is_file())
-    print(
+    _say(
         f"wrote {out}: n_s {plan.n_samples}, b [{', '.join(f'{v:.2f}' for v in plan.b)}] at p {plan.p:g}, "
         f"tree depth {plan.tree_depth}, stack {plan.max_stack_depth}, {plan.cluster_bounds.shape[0]} clusters, "
         f"{100 * plan.skipped_tile_fraction:.1f} % tiles skipped, outputs {', '.join(o.name for o in plan.outputs)}, "
@@ -280,17 +389,26 @@ def cmd_replay(args) -> int:
 
     out = _output_path(args.output, (".exr",))
     probe_layer(args.plan)
-    replay(args.plan, out, args.backend, args.progressive, log=_log, tolerance=args.replay_tolerance)
+    replay(args.plan, out, args.backend, args.progressive, log=_log, tolerance=args.replay_tolerance, frame=args.frame)
     return 0
 
 
 def cmd_render(args) -> int:
-    """bake + replay: the main job. The plan is kept beside the output (``out.plan.usdc``)."""
+    """bake + replay: the main job. The plan is kept beside the output (``out.plan.usdc``; with a
+    frame token and a frame, numbered as the images: ``shot.####.exr`` → ``shot.0012.plan.usdc``)."""
+    from flowschema.frames import frame_path, frame_token
     from tools.bake import bake, replay
 
     out = _output_path(args.output, (".exr",))
     _check_memory(args.res, args.layers, args.pilots)
-    plan_path = out.with_name(out.stem.replace("####", "") .rstrip(".") + ".plan.usdc")
+    stem = out.stem
+    if frame_token(stem) is not None:
+        if args.frame is not None and float(args.frame).is_integer():
+            stem = frame_path(stem, int(args.frame)).name
+        else:
+            m = frame_token(stem)
+            stem = (stem[: m.start()] + stem[m.end():]).replace("..", ".").strip("._-")
+    plan_path = out.with_name(stem + ".plan.usdc")
     t = time.perf_counter()
     bake(args.scene, plan_path, _bake_settings(args), log=_log)
     replay(plan_path, out, args.backend, args.progressive, log=_log)  # the plan's tolerance
@@ -303,12 +421,18 @@ def _depth_range(depth) -> list[float]:
 
 
 def _log(message: str) -> None:
-    """Progress lines on stdout; ``minwarp: ...`` warnings and notes on stderr."""
-    print(message, file=sys.stderr if message.startswith("minwarp:") else sys.stdout, flush=True)
+    """Result lines on stdout (silenced by ``-q``); ``minwarp: ...`` warnings and notes on stderr."""
+    if message.startswith("minwarp:"):
+        if VERBOSITY >= 1 or "warning" in message:
+            print(message, file=sys.stderr, flush=True)
+    else:
+        _say(message)
 
 
 def _err(message: str) -> None:
-    print(message, file=sys.stderr, flush=True)
+    """Notes on stderr (``flow``'s stage lines); under ``-q`` only warnings."""
+    if VERBOSITY >= 1 or "warning" in message:
+        print(message, file=sys.stderr, flush=True)
 
 
 def cmd_info(args) -> int:
@@ -332,6 +456,155 @@ def cmd_info(args) -> int:
         else:
             print(f"{key}: {value}")
     return 0
+
+
+def cmd_farm(args) -> int:
+    """``farm template``: an OpenJD job (bake, then replay) over a frame range (tools.farm.openjd)."""
+    from flowschema.frames import parse_frames
+    from tools.farm import openjd
+
+    frames = parse_frames(args.frames)
+    if args.chunk < 1:
+        raise MinwarpError(f"--chunk {args.chunk}: must be >= 1")
+    replay_flags = {"--backend": 1, "--progressive": 1}
+    bake_args, replay_args, extra = [], [], list(args.extra)
+    while extra:
+        flag = extra.pop(0)
+        key = flag.split("=", 1)[0]
+        if key in replay_flags:
+            replay_args.append(flag)
+            if "=" not in flag and extra:
+                replay_args.append(extra.pop(0))
+        else:
+            bake_args.append(flag)
+    for verb, flags in (("bake", [str(args.scene), *bake_args, "-o", "x.usdc"]), ("replay", ["x.usdc", *replay_args, "-o", "x.exr"])):
+        try:
+            _parser().parse_args([verb, *flags])
+        except SystemExit:
+            raise MinwarpError(f"farm template: the {verb} flags {' '.join(flags[1:-2]) or '(none)'} are not valid "
+                               f"(see minwarp {verb} --help)") from None
+    for flag in ("--frames", "--frame", "-o", "--output", "--progress", "--skip-existing"):
+        if any(a.split("=", 1)[0] == flag for a in bake_args + replay_args):
+            raise MinwarpError(f"farm template: {flag} is set by the job itself")
+    if not args.scene.is_file():
+        raise MinwarpError(f"{args.scene}: no such file")
+    out_dir = args.out_dir or args.output.parent / "out"
+    template = openjd.job_template(args.scene, frames, out_dir, bake_args, replay_args, chunk=args.chunk,
+                                   name=args.name, template_dir=args.output if args.bundle else args.output.parent)
+    openjd.check(template)
+    given = openjd.missing_parameters(template, args.scene, out_dir)
+    if args.bundle:
+        files = openjd.write_bundle(args.output, template, given)
+        _say(f"wrote the Deadline Cloud job bundle {args.output}: " + ", ".join(f.name for f in files))
+    else:
+        openjd.write_template(_output_path(args.output, (".yaml", ".yml")), template)
+        _say(f"wrote {args.output}: {len(frames)} frames in {-(-len(frames) // args.chunk)} tasks per step "
+             f"(Bake, Replay); run it with: openjd run {args.output} --step Replay --run-dependencies"
+             + "".join(f" -p {k}={v}" for k, v in given.items())
+             + (" --extensions TASK_CHUNKING" if args.chunk > 1 else ""))
+    return 0
+
+
+def cmd_validate(args) -> int:
+    """UsdValidation on a USD file (core, schema-domain and, on a plan layer, minwarp's validators):
+    one line per problem; exit 0 when it finds no error, 2 when it does (warnings alone: 0)."""
+    from usd_plugin.validators import validate_all
+
+    problems = validate_all(str(args.file))
+    for kind, message in problems:
+        print(f"{kind}: {message}")
+    errors = sum(kind == "error" for kind, _ in problems)
+    if errors:
+        print(f"minwarp: {args.file}: {errors} error(s), {len(problems) - errors} warning(s)", file=sys.stderr)
+        return EXIT_USER_ERROR
+    _say(f"{args.file}: valid" + (f" ({len(problems)} warning(s))" if problems else ""))
+    return 0
+
+
+def cmd_package(args) -> int:
+    """A plan layer, its EXR side-cars (and its scene) packed into one .usdz."""
+    from flowschema.usd_io import package_usdz, probe_layer
+
+    if not args.plan.is_file():
+        raise MinwarpError(f"{args.plan}: no such file")
+    probe_layer(args.plan)
+    out = package_usdz(args.plan, _output_path(args.output, (".usdz",)))
+    _say(f"wrote {out}: {out.stat().st_size / 1e6:.2f} MB")
+    return 0
+
+
+def cmd_photo(args) -> int:
+    """Distribution effects from an RGB-D photo or a stereo image with its disparity (tools.photo)."""
+    import shutil
+    import tempfile
+
+    import numpy as np
+
+    from flowschema.images import preview_path
+    from tools import photo as ph
+    from tools.bake import BakeSettings, bake, replay
+    from tools.view.window import write_png
+
+    out = _output_path(args.output, (".exr",))
+    intrinsics = _reference_numbers("--intrinsics", args.intrinsics, (4,)) if args.intrinsics else None
+    motion = _reference_numbers("--camera-motion", args.camera_motion, (3, 6)) if args.camera_motion else None
+    t = time.perf_counter()
+    shot = ph.load_photo(args.color, args.depth, args.disparity, depth_scale=args.depth_scale,
+                         disparity_scale=args.disparity_scale, intrinsics=intrinsics, focal=args.focal,
+                         pair_baseline=args.pair_baseline, doffs=args.doffs)
+    folder = Path(args.keep_usd) if args.keep_usd else Path(tempfile.mkdtemp(prefix=".minwarp-photo-", dir=out.parent))
+    try:
+        stage = ph.author_stage(shot, folder, fstop=args.fstop or 0.0, aperture=args.aperture,
+                                sensor_width_mm=args.sensor_width, focus_distance=args.focus_distance,
+                                camera_motion=motion)
+        w, h = shot.size
+        baseline = args.baseline if args.baseline is not None else shot.baseline
+        settings = BakeSettings(camera=ph.CAMERA_PATH, frame=1.0, res=(w, h), effects=args.effects, outputs=args.outputs,
+                                p=args.p, pilots=args.pilots, layers=args.layers, shading="albedo", seed=args.seed,
+                                max_samples=args.max_samples, raise_p=args.raise_p, baseline=baseline)
+        plan_path = out.with_name(out.stem + ".plan.usdc")
+        bake(stage, plan_path, settings, log=_log)
+        holes: dict = {}
+
+        def fill(images):
+            filled, masks = ph.fill_holes(images)
+            holes.update(masks)
+            return filled
+
+        info: dict = {}
+        _, _, files = replay(plan_path, out, args.backend, log=_log, post=fill, metadata=info)
+        first = next(iter(holes.values()))
+        write_png(out.with_name(out.stem + ".filled.png"), np.repeat((first * 255).astype(np.uint8)[..., None], 3, -1))
+        filled = float(np.mean([m.mean() for m in holes.values()]))
+        _say(f"photo: {args.color.name} {w}x{h}, {100 * filled:.1f} % of output pixels filled | "
+             f"{time.perf_counter() - t:.2f} s | wrote {out}, {preview_path(out).name}, {out.stem}.filled.png")
+    finally:
+        if not args.keep_usd:
+            shutil.rmtree(folder, ignore_errors=True)
+    return 0
+
+
+def cmd_view(args) -> int:
+    """The shot in a window: progressive replay, output modes, click to focus (tools.view)."""
+    import os
+
+    from tools.view import window
+    from tools.view.session import open_session
+
+    if args.screenshot is not None and args.screenshot.suffix.lower() != ".png":
+        raise MinwarpError(f"--screenshot {args.screenshot}: expected a .png file")
+    session = open_session(args.scene, _bake_settings(args), backend=args.backend, reference=args.reference, log=_err)
+    if args.screenshot is not None and not os.environ.get("DISPLAY"):  # headless: the same pixels, no window
+        session.start_replay()
+        session.wait()
+        if session.status.message:
+            raise MinwarpError(session.status.message)
+        window.write_png(args.screenshot, session.viewport())
+        _say(f"wrote {args.screenshot}: {session.status.done} samples, {session.status.ms_per_sample:.1f} ms/sample "
+             "(no DISPLAY: without a window)")
+        return 0
+    return window.run(session, args.screenshot, save_dir=args.screenshot.parent if args.screenshot else Path("."),
+                      log=_say)
 
 
 def cmd_bench(args) -> int:
@@ -395,13 +668,15 @@ def _layer_record(extra: dict) -> dict:
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="minwarp", description=__doc__.splitlines()[0])
+    p.add_argument("--version", action="version", version=f"minwarp {_version()}")
     sub = p.add_subparsers(title="commands", metavar="COMMAND")
 
     ldi = sub.add_parser("ldi", help="render the root layered depth image (multi-part EXR)")
     _shot_args(ldi)
     ldi.add_argument("--layers", type=_positive_int, default=4, help="most LDI layers (default 4)")
     _ldi_spp_arg(ldi)
-    ldi.set_defaults(func=cmd_ldi)
+    _farm_args(ldi)
+    ldi.set_defaults(func=cmd_ldi, verb="ldi")
 
     ref = sub.add_parser("reference", help="distribution ray tracing: the ground truth")
     _shot_args(ref)
@@ -420,7 +695,8 @@ def _parser() -> argparse.ArgumentParser:
     ref.add_argument("--frame-tent", default=None, metavar="C,H",
                      help="tent shutter centred at C with half-width H (shutter coordinates), clipped to "
                           "the window: frame j of upsample:K is C = -1 + 2 (j + 1) / (K + 1), H = 2 / (K + 1)")
-    ref.set_defaults(func=cmd_reference)
+    _farm_args(ref)
+    ref.set_defaults(func=cmd_reference, verb="reference")
 
     flow = sub.add_parser("flow", help="root LDI + distribution-flow model as a plan layer (.usdc)")
     _shot_args(flow)
@@ -435,7 +711,8 @@ def _parser() -> argparse.ArgumentParser:
                       help="view baseline in scene units (default focusDistance / 30)")
     flow.add_argument("--precision", choices=("half", "float"), default="half",
                       help="EXR pixel type of the flow weights (default half)")
-    flow.set_defaults(func=cmd_flow)
+    _farm_args(flow)
+    flow.set_defaults(func=cmd_flow, verb="flow")
 
     plan = sub.add_parser("plan", help="plan the minimal warps of a flow file")
     plan.add_argument("flow", type=Path, metavar="FLOW", help="flow layer written by minwarp flow")
@@ -449,12 +726,14 @@ def _parser() -> argparse.ArgumentParser:
     plan.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     _tolerance_arg(plan)
     plan.add_argument("-o", "--output", type=Path, required=True, metavar="PATH", help="plan layer (.usdc)")
-    plan.set_defaults(func=cmd_plan)
+    _verbosity_args(plan)
+    plan.set_defaults(func=cmd_plan, verb="plan")
 
     bake = sub.add_parser("bake", help="LDI + flow model + plan in one go (.usdc)")
     _shot_args(bake)
     _bake_args(bake)
-    bake.set_defaults(func=cmd_bake)
+    _farm_args(bake)
+    bake.set_defaults(func=cmd_bake, verb="bake")
 
     replay = sub.add_parser("replay", help="execute a plan file and write its outputs")
     replay.add_argument("plan", type=Path, metavar="PLAN", help="plan layer written by minwarp plan / bake")
@@ -462,18 +741,106 @@ def _parser() -> argparse.ArgumentParser:
                         help="stop rule target on a plan with levels (default: the plan's; 0: every level)")
     _replay_args(replay)
     replay.add_argument("-o", "--output", type=Path, required=True, metavar="PATH", help="output image (.exr)")
-    replay.set_defaults(func=cmd_replay)
+    replay.add_argument("--frame", type=float, default=None, help=argparse.SUPPRESS)  # set per frame by --frames
+    _farm_args(replay)
+    replay.set_defaults(func=cmd_replay, verb="replay")
 
     render = sub.add_parser("render", help="bake + replay: the main job")
     _shot_args(render)
     _bake_args(render)
     _replay_args(render)
-    render.set_defaults(func=cmd_render)
+    _farm_args(render)
+    render.set_defaults(func=cmd_render, verb="render")
 
     info = sub.add_parser("info", help="what a minwarp file holds")
     info.add_argument("file", type=Path, metavar="FILE", help="plan / flow layer (.usd*) or LDI (.exr)")
     info.add_argument("--json", action="store_true", help="print JSON (stable keys for scripts)")
     info.set_defaults(func=cmd_info)
+
+    val = sub.add_parser("validate", help="UsdValidation (core and minwarp validators): one line per problem")
+    val.add_argument("file", type=Path, metavar="FILE", help="a USD file (plan layer or scene)")
+    _verbosity_args(val)
+    val.set_defaults(func=cmd_validate, verb="validate")
+
+    pkg = sub.add_parser("package", help="pack a plan layer with its side-cars (and scene) into a .usdz")
+    pkg.add_argument("plan", type=Path, metavar="PLAN", help="plan layer (.usdc)")
+    pkg.add_argument("-o", "--output", type=Path, required=True, metavar="PATH", help="package (.usdz)")
+    _verbosity_args(pkg)
+    pkg.set_defaults(func=cmd_package, verb="package")
+
+    from tools.view.overlay import keys_help
+
+    view = sub.add_parser("view", help="the shot in a window: progressive replay, modes, click to focus",
+                          description="Opens a window (pyglet through moderngl-window) on a scene (baked in memory) "
+                                      "or a plan layer. " + keys_help())
+    view.add_argument("scene", type=Path, metavar="SCENE|PLAN", help="USD stage or plan layer")
+    view.add_argument("--strict", action="store_true", help="missing sublayers, references, payloads are errors")
+    view.add_argument("--camera", default=None, metavar="PRIM", help="camera prim path (default: the only one)")
+    view.add_argument("--frame", type=float, default=None, help="frame (default: layer's minwarp:frame or start)")
+    view.add_argument("--res", type=_resolution, default=None, metavar="WxH",
+                      help="image size (default: the stage's RenderSettings, else 256x256)")
+    view.add_argument("--render-settings", default=None, metavar="PRIM", help="RenderSettings prim")
+    view.add_argument("--shading", choices=("lit", "albedo", "gi"), default="lit", help="lit (default), albedo or gi")
+    view.add_argument("--bounces", type=int, default=None, help="--shading gi: indirect diffuse bounces (default 3)")
+    view.add_argument("--shading-spp", type=int, default=None, help="--shading gi: paths per LDI texel (default 16)")
+    view.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    _bake_args(view)
+    view.add_argument("--backend", choices=("auto", "gl", "cpu"), default="auto", help="replay backend (default auto)")
+    view.add_argument("--reference", type=Path, default=None, metavar="REF.exr",
+                      help="ground truth for the A/B key and SSIM / PSNR (e.g. from minwarp reference)")
+    view.add_argument("--screenshot", type=Path, default=None, metavar="OUT.png",
+                      help="save the viewport 1:1 once the replay has finished, then exit")
+    _verbosity_args(view)
+    view.set_defaults(func=cmd_view, verb="view")
+
+    photo = sub.add_parser("photo", help="DOF, camera motion and views from an RGB-D photo or a stereo image")
+    photo.add_argument("color", type=Path, metavar="COLOR", help="the photo (8/16-bit: sRGB; float: linear)")
+    src = photo.add_mutually_exclusive_group(required=True)
+    src.add_argument("--depth", type=Path, default=None, help="depth map (16-bit PNG / TIFF, EXR, .npy, .npz)")
+    src.add_argument("--disparity", type=Path, default=None, help="disparity map of the left image of a rectified pair")
+    photo.add_argument("--depth-scale", type=float, default=None, help="metres per stored depth unit "
+                       "(default 1, or 1/5000 beside camera_primesense.json)")
+    photo.add_argument("--disparity-scale", type=float, default=1.0, help="pixels per stored disparity unit (default 1)")
+    photo.add_argument("--intrinsics", default=None, metavar="FX,FY,CX,CY", help="pinhole intrinsics in pixels")
+    photo.add_argument("--focal", type=float, default=None, help="focal length in pixels (principal point at the centre)")
+    photo.add_argument("--pair-baseline", type=float, default=None, help="stereo pair baseline, metres (default calib.json)")
+    photo.add_argument("--doffs", type=float, default=None, help="disparity offset, pixels (default calib.json, else 0)")
+    photo.add_argument("--effects", default="auto", help="auto | none | comma list of dof, mb")
+    photo.add_argument("--fstop", type=float, default=None, help="f-number (with --sensor-width)")
+    photo.add_argument("--aperture", type=float, default=None, help="aperture diameter, metres (instead of --fstop)")
+    photo.add_argument("--sensor-width", type=float, default=36.0, help="sensor width, mm (default 36: 35 mm equivalent)")
+    photo.add_argument("--focus-distance", type=float, default=None, help="metres (default: the median depth)")
+    photo.add_argument("--camera-motion", default=None, metavar="TX,TY,TZ[,RX,RY,RZ]",
+                       help="camera motion over the shutter, metres and degrees, camera space")
+    photo.add_argument("--outputs", default="single", help="single | stereo | lightfield:NxM")
+    photo.add_argument("--baseline", type=float, default=None, help="view baseline, metres (default: the pair's)")
+    photo.add_argument("--p", type=float, default=1.0, help="largest pixel motion per warp (default 1)")
+    photo.add_argument("--pilots", type=int, default=12, help="pilot samples (default 12)")
+    photo.add_argument("--layers", type=_positive_int, default=4, help="most LDI layers (default 4)")
+    photo.add_argument("--max-samples", type=int, default=None, help="sample budget (default 200000)")
+    photo.add_argument("--raise-p", action="store_true", help="raise --p to fit --max-samples")
+    photo.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    photo.add_argument("--backend", choices=("auto", "gl", "cpu"), default="auto", help="replay backend")
+    photo.add_argument("--keep-usd", type=Path, default=None, metavar="DIR", help="keep the photo's USD shot in DIR")
+    photo.add_argument("-o", "--output", type=Path, required=True, metavar="PATH", help="output image (.exr)")
+    _verbosity_args(photo)
+    photo.set_defaults(func=cmd_photo, verb="photo")
+
+    farm = sub.add_parser("farm", help="farm jobs: an OpenJD template (bake, then replay) over a frame range")
+    farm_sub = farm.add_subparsers(title="farm commands", metavar="ACTION", required=True)
+    tpl = farm_sub.add_parser("template", allow_abbrev=False, help="write an Open Job Description job template (jobtemplate-2023-09)",
+                              description="Any other flag is a bake flag (--res, --effects, --p, ...) or a replay "
+                                          "flag (--backend, --progressive), passed to the job's steps.")
+    tpl.add_argument("scene", type=Path, metavar="SCENE", help="USD stage")
+    tpl.add_argument("--frames", required=True, metavar="RANGE", help="frames, e.g. 1001-1100x2 or 1001:1100x2")
+    tpl.add_argument("--chunk", type=int, default=1, help="frames per task (default 1; > 1 uses TASK_CHUNKING)")
+    tpl.add_argument("--out-dir", type=Path, default=None, metavar="DIR",
+                     help="the job's output folder: DIR/plans/NAME.####.usdc and DIR/NAME.####.exr (default: out/ beside -o)")
+    tpl.add_argument("--name", default=None, help="file name stem of plans and images (default: the scene's)")
+    tpl.add_argument("--bundle", action="store_true", help="-o names a folder: write a Deadline Cloud job bundle there")
+    tpl.add_argument("-o", "--output", type=Path, required=True, metavar="PATH", help="job template (.yaml) or bundle folder")
+    _verbosity_args(tpl)
+    tpl.set_defaults(func=cmd_farm, verb="farm")
 
     bench = sub.add_parser("bench", help="time against error: minimal warping beside every competitor")
     bench.add_argument("--quick", action="store_true", help="the example shots at 64x64 (a few minutes)")
@@ -484,13 +851,43 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _verbosity_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("-q", "--quiet", action="count", default=0, help="only warnings and errors")
+    g.add_argument("-v", "--verbose", action="count", default=0, help="progress lines from the start of every stage")
+
+
+def _farm_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--frames", default=None, metavar="RANGE",
+                   help="frames to run, e.g. 1001-1100x2,1200 or USD's 1001:1100x2; paths take a frame token "
+                        "(####: one # per digit, %%04d, $F4)")
+    p.add_argument("--skip-existing", action="store_true", help="with --frames: skip frames whose files exist")
+    p.add_argument("--progress", choices=("auto", "bar", "log", "openjd", "tractor", "none"), default="auto",
+                   help="progress display (default auto: openjd / tractor lines under those farms, "
+                        "a bar on a terminal, else log lines)")
+    _verbosity_args(p)
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("minwarp")
+    except PackageNotFoundError:
+        return "unknown"
+
+
 def _shot_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("scene", type=Path, metavar="SCENE", help="USD stage (.usd, .usda, .usdc, .usdz)")
     p.add_argument("--strict", action="store_true",
                    help="a missing sublayer, reference, payload or texture is an error (exit 2), not a warning")
     p.add_argument("--camera", default=None, metavar="PRIM", help="camera prim path (default: the only one)")
     p.add_argument("--frame", type=float, default=None, help="frame (default: layer's minwarp:frame or start)")
-    p.add_argument("--res", type=_resolution, default=(256, 256), metavar="WxH", help="image size (default 256x256)")
+    p.add_argument("--res", type=_resolution, default=None, metavar="WxH",
+                   help="image size (default: the stage's RenderSettings, else 256x256)")
+    p.add_argument("--render-settings", default=None, metavar="PRIM",
+                   help="RenderSettings prim for resolution and camera (default: renderSettingsPrimPath, "
+                        "or the only one)")
     p.add_argument("--shading", choices=("lit", "albedo", "gi"), default="lit",
                    help="lit (default), albedo, or gi (lit + path-traced diffuse indirect light)")
     p.add_argument("--bounces", type=int, default=None, help="--shading gi: indirect diffuse bounces (default 3)")
