@@ -62,6 +62,7 @@ import math
 import os
 import re
 import shutil
+import sys
 import time
 from pathlib import Path
 
@@ -442,46 +443,117 @@ PROBE_MEMORY = 4 << 30
 
 
 def probe_layer(path) -> None:
-    """Read the plan layer once in a forked child, so that a corrupt file which makes usd-core's
+    """Read the plan layer once in a child process, so that a corrupt file which makes usd-core's
     C++ crash (seen: SIGSEGV in ``UsdStage::Open`` on a .usdc with 24 bytes set to 0xFF), allocate
     without end or hang is one MinwarpError line here instead of killing the command.
 
     The child runs :func:`info` (the stage, every value, the digest) under an address-space limit
     (:data:`PROBE_MEMORY` more than it inherited) and is killed after :data:`PROBE_SECONDS`. Any
-    ordinary error is left to the caller's own read, which reports it. Call it before threads are
-    started (the commands call it first): a forked child inherits no other thread. About 20-50 ms;
-    a no-op where ``os.fork`` does not exist.
+    ordinary error is left to the caller's own read, which reports it. A process that has started no
+    thread since this module was imported (a command that probes first, as ``minwarp`` does; numpy's
+    BLAS threads exist from the start and stay idle) forks: about 20-50 ms. A process that has
+    (USD's TBB workers, OpenImageIO's pool, numba's) must not fork: its child can wait forever on a
+    pool whose threads were not copied (seen in the test suite: a 1 kB usda "hung" for 120 s); it
+    starts a fresh interpreter instead (~1 s). A no-op without ``os.fork``.
     """
-    import faulthandler
-    import resource
-    import signal
-
     path = Path(path)
     if not hasattr(os, "fork") or not path.is_file():
         return
+    if _thread_count() > _THREADS_AT_IMPORT:
+        code, reason = _probe_spawned(path)
+    else:
+        code, reason = _probe_forked(path)
+    if code is None:
+        raise MinwarpError(f"{path}: USD did not finish reading this layer in {PROBE_SECONDS:.0f} s: "
+                           f"the file is corrupt")
+    if code < 0:
+        import signal
+
+        raise MinwarpError(f"{path}: usd-core crashed reading this layer ({signal.Signals(-code).name}): "
+                           f"the file is corrupt")
+    if code == 3:
+        raise MinwarpError(f"{path}: reading this layer needs more than {PROBE_MEMORY >> 30} GiB: the file is corrupt")
+    if code == 4:
+        raise MinwarpError(f"{path}: the layer could not be read ({reason}): the file is corrupt")
+
+
+def _thread_count() -> int:
+    """Native threads of this process (Linux /proc; 1 where unknown)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Threads:"):
+                return int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        pass
+    return 1
+
+
+#: native threads when this module was imported (numpy's BLAS pool among them)
+_THREADS_AT_IMPORT = 0
+
+
+def _probe_child(path: Path) -> tuple[int, bytes]:
+    """In the probing child: the exit code and reason of reading ``path`` (0 ok, 2 an ordinary
+    MinwarpError, 3 out of memory, 4 anything else)."""
+    import resource
+
+    try:
+        inherited = int(Path("/proc/self/statm").read_text().split()[0]) * os.sysconf("SC_PAGE_SIZE")
+        _, hard = resource.getrlimit(resource.RLIMIT_AS)
+        limit = inherited + PROBE_MEMORY if hard == resource.RLIM_INFINITY else min(hard, inherited + PROBE_MEMORY)
+        resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
+        info(path)
+    except MemoryError:
+        return 3, b""
+    except MinwarpError:
+        return 2, b""  # an ordinary bad input: the caller's own read says what is wrong
+    except BaseException as err:  # noqa: BLE001 - what would be a traceback in the caller
+        return 4, " ".join(f"{type(err).__name__}: {err}".split())[:300].encode()
+    return 0, b""
+
+
+def _probe_main(path: str) -> None:
+    """Entry of the spawned probe (``python -c``): the reason on stdout, the code as exit status."""
+    import faulthandler
+
+    faulthandler.disable()  # a crash is the parent's to report, in one line
+    code, reason = _probe_child(Path(path))
+    sys.stdout.buffer.write(reason)
+    sys.stdout.flush()
+    os._exit(code)
+
+
+def _probe_spawned(path: Path) -> tuple[int | None, str]:
+    import subprocess
+
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
+    try:
+        proc = subprocess.run([sys.executable, "-c", "import sys; from flowschema.usd_io import _probe_main; "
+                               "_probe_main(sys.argv[1])", str(path)],
+                              capture_output=True, timeout=PROBE_SECONDS, env=env)
+    except subprocess.TimeoutExpired:
+        return None, ""
+    return proc.returncode, proc.stdout.decode("utf-8", "replace")
+
+
+def _probe_forked(path: Path) -> tuple[int | None, str]:
+    import faulthandler
+    import signal
+
     read_end, write_end = os.pipe()
     pid = os.fork()
     if pid == 0:  # the child: no output, no cleanup handlers, just an exit status (and a reason)
         os.close(read_end)
-        code, reason = 0, b""
+        code, reason = 4, b""
         try:
-            faulthandler.disable()  # a crash is the parent's to report, in one line
+            faulthandler.disable()
             devnull = os.open(os.devnull, os.O_WRONLY)
             os.dup2(devnull, 1)
             os.dup2(devnull, 2)
-            inherited = int(Path("/proc/self/statm").read_text().split()[0]) * os.sysconf("SC_PAGE_SIZE")
-            _, hard = resource.getrlimit(resource.RLIMIT_AS)
-            limit = inherited + PROBE_MEMORY if hard == resource.RLIM_INFINITY else min(hard, inherited + PROBE_MEMORY)
-            resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
-            info(path)
-        except MemoryError:
-            code = 3
-        except MinwarpError:
-            code = 2  # an ordinary bad input: the caller's own read says what is wrong
-        except BaseException as err:  # noqa: BLE001 - what would be a traceback in the caller
-            code, reason = 4, " ".join(f"{type(err).__name__}: {err}".split())[:300].encode()
-        os.write(write_end, reason)
-        os._exit(code)
+            code, reason = _probe_child(path)
+            os.write(write_end, reason)
+        finally:
+            os._exit(code)
     os.close(write_end)
     deadline = time.monotonic() + PROBE_SECONDS
     try:
@@ -492,19 +564,14 @@ def probe_layer(path) -> None:
             if time.monotonic() > deadline:
                 os.kill(pid, signal.SIGKILL)
                 os.waitpid(pid, 0)
-                raise MinwarpError(f"{path}: USD did not finish reading this layer in {PROBE_SECONDS:.0f} s: "
-                                   f"the file is corrupt")
+                return None, ""
             time.sleep(0.005)
         reason = os.read(read_end, 4096).decode("utf-8", "replace")
     finally:
         os.close(read_end)
     if os.WIFSIGNALED(status):
-        name = signal.Signals(os.WTERMSIG(status)).name
-        raise MinwarpError(f"{path}: usd-core crashed reading this layer ({name}): the file is corrupt")
-    if os.WEXITSTATUS(status) == 3:
-        raise MinwarpError(f"{path}: reading this layer needs more than {PROBE_MEMORY >> 30} GiB: the file is corrupt")
-    if os.WEXITSTATUS(status) == 4:
-        raise MinwarpError(f"{path}: the layer could not be read ({reason}): the file is corrupt")
+        return -os.WTERMSIG(status), reason
+    return os.WEXITSTATUS(status), reason
 
 
 def _one_line_usd_errors(read):
@@ -845,3 +912,6 @@ def _info(path, plan, model) -> dict:
         p.planning_seconds = read_timings(path)
         out.update(plan_info(p, os.path.getsize(path) if os.path.isfile(path) else None))
     return out
+
+
+_THREADS_AT_IMPORT = _thread_count()

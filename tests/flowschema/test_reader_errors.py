@@ -207,6 +207,7 @@ def test_the_probe_turns_a_crash_a_hang_and_a_memory_blow_up_into_one_line(plans
     import signal
     import time
 
+    monkeypatch.setattr(usd_io, "_thread_count", lambda: usd_io._THREADS_AT_IMPORT)  # the forked probe
     monkeypatch.setattr(usd_io, "info", lambda path: os.kill(os.getpid(), signal.SIGSEGV))
     with pytest.raises(MinwarpError, match=r"usd-core crashed reading this layer \(SIGSEGV\)"):
         usd_io.probe_layer(plans[0])
@@ -218,6 +219,18 @@ def test_the_probe_turns_a_crash_a_hang_and_a_memory_blow_up_into_one_line(plans
     with pytest.raises(MinwarpError, match="did not finish reading this layer in 0 s"):
         usd_io.probe_layer(plans[0])
     monkeypatch.undo()
+    usd_io.probe_layer(plans[0])  # a good layer passes
+
+
+def test_a_process_with_threads_probes_in_a_fresh_interpreter(plans, tmp_path, monkeypatch):
+    """After other threads started (USD's, OpenImageIO's) a forked child can wait forever on a pool
+    whose threads it lacks: the probe then spawns an interpreter, which reports the same lines."""
+    bad = tmp_path / "plan.usdc"
+    shutil.copy(DATA / "usd_core_segfault.usdc", bad)
+    monkeypatch.setattr(usd_io, "_thread_count", lambda: usd_io._THREADS_AT_IMPORT + 8)
+    monkeypatch.setattr(usd_io, "_probe_forked", lambda path: pytest.fail("forked with threads running"))
+    with pytest.raises(MinwarpError, match=r"usd-core crashed reading this layer \(SIGSEGV\)"):
+        usd_io.probe_layer(bad)
     usd_io.probe_layer(plans[0])  # a good layer passes
 
 
