@@ -38,9 +38,10 @@ PLAN_FORMAT_VERSION = 1
 #: default ``--tolerance`` of ``plan``, ``bake`` and ``render`` (estimated mean relative RGB error,
 #: :func:`gpu.executor.relative_error`), from the tolerance sweep (``tools.bench.tolerance``, the five
 #: example shots at 128², lit, December 2026): at 0.02 SSIM stays within 0.006 of the fixed p = 1
-#: plan on every shot with 2.2x fewer samples warped (geometric mean; 0.76x-6.5x); at 0.04 garden
-#: loses 0.011
-DEFAULT_TOLERANCE = 0.02
+#: plan on every shot at 128² lit with 2.2x fewer samples warped (geometric mean; 0.76x-6.5x), but
+#: garden albedo 256² loses 0.013 (.987 -> .974; .978 at 0.01, .983 at 0.005): the estimate sees
+#: sampling error only. At 0.005 the demo's lit and albedo SSIMs stay within 0.004 of the fixed plan
+DEFAULT_TOLERANCE = 0.005
 
 
 @dataclass(frozen=True)

@@ -929,7 +929,7 @@ def _bake_args(p: argparse.ArgumentParser) -> None:
 
 #: ``--tolerance`` default, :data:`flowschema.plan.DEFAULT_TOLERANCE` (repeated here: ``--help``
 #: imports no USD; tests/tools/test_tolerance_cli.py checks they agree)
-DEFAULT_TOLERANCE = 0.02
+DEFAULT_TOLERANCE = 0.005
 
 
 def _tolerance_arg(p: argparse.ArgumentParser) -> None:
