@@ -314,7 +314,7 @@ def _stage(ldi: Ldi, flow: FlowModel, scene_rel: str, precision: str, side_cars,
         stage.SetMetadata(key, value)
     stage.SetStartTimeCode(float(ldi.frame))
     stage.SetEndTimeCode(float(ldi.frame))
-    stage.GetRootLayer().customLayerData = {"minwarp:version": _minwarp_version()}
+    stage.GetRootLayer().customLayerData = {"minwarp:version": minwarp_version()}
     plan = stage.DefinePrim(PLAN_PATH, reg.PLAN_TYPE)
     stage.SetDefaultPrim(plan)
     if cid is not None:
@@ -366,7 +366,8 @@ def _stage(ldi: Ldi, flow: FlowModel, scene_rel: str, precision: str, side_cars,
     return stage
 
 
-def _minwarp_version() -> str:
+def minwarp_version() -> str:
+    """The installed minwarp release (``unknown`` when run from a tree that is not installed)."""
     from importlib.metadata import PackageNotFoundError, version
 
     try:

@@ -85,6 +85,7 @@ import OpenImageIO as oiio
 from flowschema import atomic, frames
 from flowschema.images import LINEAR_COLORSPACE, encode_exr, encode_png, preview_path, set_attribute, write_images
 from flowschema.plan import OutputSpec
+from flowschema.usd_io import minwarp_version
 from usd_plugin.errors import MinwarpError
 
 KINDS = ("single", "stereo", "lightfield", "upsample")
@@ -128,7 +129,7 @@ def write_outputs(path, images: dict[str, np.ndarray], outputs: tuple[OutputSpec
         def header(spec: OutputSpec) -> dict:
             return {**meta, "minwarp:output": spec.name, "minwarp:kind": spec.kind,
                     "minwarp:params": json.dumps(spec.params, sort_keys=True, default=str),
-                    "minwarp:alpha": alpha, "Software": f"minwarp {_version()}", **(camera or {})}
+                    "minwarp:alpha": alpha, "Software": f"minwarp {minwarp_version()}", **(camera or {})}
 
         if kind == "single":
             for spec in specs:
@@ -192,15 +193,6 @@ def camera_matrices(camera, width: int, height: int, guard: float = 0.0) -> dict
     projection = np.array(cam.frustum.ComputeProjectionMatrix(), np.float64)
     world_to_camera = np.linalg.inv(np.asarray(camera.world_from_camera, np.float64)).T  # row vectors
     return {"worldToCamera": world_to_camera, "worldToNDC": world_to_camera @ projection}
-
-
-def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("minwarp")
-    except PackageNotFoundError:
-        return "unknown"
 
 
 def crop_guard_band(images: dict[str, np.ndarray], guard: int) -> dict[str, np.ndarray]:

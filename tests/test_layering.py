@@ -102,8 +102,9 @@ def test_no_import_cycle():
     assert [c for c in cycles if c not in KNOWN_CYCLES] == [], cycles
 
 
-def test_the_checker_sees_a_violation(tmp_path):
-    """The graph reads function-level and relative imports (else the tests above prove nothing)."""
+def test_the_graph_reads_function_level_and_module_imports():
+    """The graph reads function-level and ``from package import module`` imports (else the tests
+    above prove nothing)."""
     graph = _graph()
     assert "flowschema.usd_io" in graph["tools.bake"]  # a function-level import in tools.bake
     assert "usd_plugin.register" in graph["usd_plugin.validators"]  # 'from usd_plugin import register as reg'

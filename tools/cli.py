@@ -101,11 +101,13 @@ def _run(args) -> int:
     from tools.farm.report import Reporter, resolve_mode
     from tools.farm.run import run_frames
 
+    from flowschema.frames import parse_frames
+
     mode = "none" if VERBOSITY < 1 else resolve_mode(args.progress)
-    n = len(_frames_of(args)) if args.frames else 1
-    reporter = Reporter(mode, args.verb, n)
-    if args.frames:
-        return _strict(args, lambda: run_frames(args, lambda a: args.func(a), say=_say, reporter=reporter))
+    frames = parse_frames(args.frames) if args.frames else None
+    reporter = Reporter(mode, args.verb, len(frames) if frames else 1)
+    if frames:
+        return _strict(args, lambda: run_frames(args, frames, args.func, say=_say, reporter=reporter))
 
     def one() -> int:
         with reporter.watch():
@@ -142,12 +144,6 @@ def _apply_render_settings(args) -> int:
     if args.res is None:
         args.res = DEFAULT_RESOLUTION
     return 0
-
-
-def _frames_of(args) -> tuple[int, ...]:
-    from flowschema.frames import parse_frames
-
-    return parse_frames(args.frames)
 
 
 def _strict(args, work) -> int:
@@ -566,16 +562,18 @@ def cmd_photo(args) -> int:
         bake(stage, plan_path, settings, log=_log)
         holes: dict = {}
 
+        header: dict = {}  # read by replay after fill() ran
+
         def fill(images):
             filled, masks = ph.fill_holes(images)
             holes.update(masks)
+            header["minwarp:filledFraction"] = float(np.mean([m.mean() for m in masks.values()]))
             return filled
 
-        info: dict = {}
-        _, _, files = replay(plan_path, out, args.backend, log=_log, post=fill, metadata=info)
+        replay(plan_path, out, args.backend, log=_log, post=fill, metadata=header)
         first = next(iter(holes.values()))
         write_png(out.with_name(out.stem + ".filled.png"), np.repeat((first * 255).astype(np.uint8)[..., None], 3, -1))
-        filled = float(np.mean([m.mean() for m in holes.values()]))
+        filled = header["minwarp:filledFraction"]
         _say(f"photo: {args.color.name} {w}x{h}, {100 * filled:.1f} % of output pixels filled | "
              f"{time.perf_counter() - t:.2f} s | wrote {out}, {preview_path(out).name}, {out.stem}.filled.png")
     finally:
@@ -869,6 +867,8 @@ def _farm_args(p: argparse.ArgumentParser) -> None:
 
 
 def _version() -> str:
+    """The release, without importing USD (``--version`` and ``--help`` stay fast; the lower layers'
+    copy is :func:`flowschema.usd_io.minwarp_version`)."""
     from importlib.metadata import PackageNotFoundError, version
 
     try:

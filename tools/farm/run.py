@@ -59,9 +59,9 @@ def frame_files(output: Path, frame: int) -> list[Path]:
     return sorted(f for f in folder.iterdir() if pattern.match(f.name) and f.is_file())
 
 
-def run_frames(args, run_one, say=print, reporter=None) -> int:
-    """Run ``run_one(args_for_frame)`` over ``args.frames`` (module doc); the exit code."""
-    frames = framelib.parse_frames(args.frames)
+def run_frames(args, frames, run_one, say=print, reporter=None) -> int:
+    """Run ``run_one(args_for_frame)`` over ``frames`` (``args.frames`` parsed:
+    :func:`flowschema.frames.parse_frames`; module doc); the exit code."""
     if args.frame is not None:
         raise MinwarpError("--frame and --frames: give one of them")
     numbered = [("-o", args.output)] + ([("PLAN", args.plan)] if args.verb == "replay" else [])

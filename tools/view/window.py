@@ -67,7 +67,7 @@ def run(session, screenshot: Path | None = None, save_dir: Path | None = None, l
     size = (max(w, MIN_WIDTH), h + overlay.STRIP_HEIGHT)
     try:
         window = mglw.get_local_window_cls("pyglet")(
-            title=f"minwarp view", size=size, resizable=False, vsync=True, gl_version=(3, 3))
+            title="minwarp view", size=size, resizable=False, vsync=True, gl_version=(3, 3))
     except Exception as err:  # no display, no GLX: one line, not pyglet's traceback
         text = " ".join(str(err).split()) or type(err).__name__
         raise MinwarpError(f"cannot open a window ({text}); is DISPLAY set? (run under xvfb-run for a virtual one)") from None
