@@ -77,6 +77,31 @@ def test_the_viewport_is_the_render(tmp_path):
     assert on_plan.viewport().astype(int).sum() > _png(tmp_path / "r.png").astype(int).sum()
 
 
+def test_the_status_line_shows_the_stop_rules_estimate(tmp_path):
+    """The estimated error the viewer shows is the one `minwarp render` writes in its header for
+    the same plan; a plan without nested levels shows none."""
+    import OpenImageIO as oiio
+
+    scene = _scene(tmp_path / "s.usda")
+    out = tmp_path / "r.exr"
+    assert main(["render", str(scene), "--res", "48x40", "--shading", "albedo", "--backend", "cpu", "-q",
+                 "--tolerance", "0.005", "-o", str(out)]) == 0
+    header = oiio.ImageInput.open(str(out))
+    written = float(header.spec().get_string_attribute("minwarp:estimatedError"))
+    header.close()
+    session = open_session(tmp_path / "r.plan.usdc", _settings(), backend="cpu")
+    session.start_replay()
+    session.wait()
+    assert session.status.tolerance == 0.005
+    assert session.status.estimated_error == pytest.approx(written, rel=1e-5)
+    assert f"est. error {written:.4f}" in window.status_lines(session)[0]
+    fixed = open_session(scene, _settings(tolerance=0.0), backend="cpu")
+    fixed.start_replay()
+    fixed.wait()
+    assert not np.isfinite(fixed.status.estimated_error)
+    assert "est. error" not in window.status_lines(fixed)[0]
+
+
 def test_a_click_refocuses_without_reshading(tmp_path):
     scene = _scene(tmp_path / "s.usda")
     session = open_session(scene, _settings(), backend="cpu")

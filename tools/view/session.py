@@ -50,11 +50,15 @@ class Cancelled(Exception):
 @dataclass
 class Status:
     """What the status line says: samples replayed of the plan's, ms per sample of the last
-    replay, and the last refocus / re-plan time (seconds)."""
+    replay, the stop rule's estimated error of the image shown and its tolerance (a plan with
+    nested levels, :class:`gpu.executor.StopRule`; NaN otherwise, or before its first level
+    ends), and the last refocus / re-plan time (seconds)."""
 
     done: int = 0
     total: int = 0
     ms_per_sample: float = 0.0
+    estimated_error: float = float("nan")
+    tolerance: float = 0.0
     replan_seconds: float | None = None
     message: str = ""
 
@@ -120,7 +124,8 @@ class ViewSession:
             try:
                 for n in counts:
                     t = time.perf_counter()
-                    images = executor.replay(self.ldi, self.flow, plan, progressive=n / plan.n_samples)
+                    stats: dict = {}
+                    images = executor.replay(self.ldi, self.flow, plan, progressive=n / plan.n_samples, stats=stats)
                     seconds = time.perf_counter() - t
                     if generation != self._generation:
                         return
@@ -128,6 +133,8 @@ class ViewSession:
                         self.images = crop_guard_band(images, self.ldi.guard_band)
                         self.status.done, self.status.total = n, plan.n_samples
                         self.status.ms_per_sample = 1000.0 * seconds / n
+                        self.status.estimated_error = float(stats.get("estimated_error", float("nan")))
+                        self.status.tolerance = float(stats.get("tolerance", 0.0))
                     if on_update:
                         on_update()
             finally:

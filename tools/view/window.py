@@ -11,6 +11,7 @@ has finished, then closes.
 
 from __future__ import annotations
 
+import math
 import threading
 from pathlib import Path
 
@@ -42,6 +43,8 @@ def status_lines(session) -> list[str]:
     s = session.status
     first = (f"{session.mode}" + (f" {session.index + 1}/{session.scrub_count()}" if session.scrub_count() > 1 else "")
              + f" | {s.done}/{s.total} samples" + (f", {s.ms_per_sample:.1f} ms/sample" if s.done else "")
+             + (f" | est. error {s.estimated_error:.4f} (tolerance {s.tolerance:g})"
+                if math.isfinite(s.estimated_error) else "")
              + f" | {session.camera_text()} | exposure {session.exposure:+.1f}")
     second = []
     m = session.metrics()
