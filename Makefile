@@ -5,7 +5,7 @@ PYTHON ?= python3
 PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.minwarp-installed
 
-.PHONY: setup demo test test-slow bench clean
+.PHONY: setup demo test test-slow bench bench-quick bench-foundation clean
 
 setup: $(STAMP)
 
@@ -25,7 +25,15 @@ test: setup
 test-slow: setup
 	$(VENV)/bin/pytest -q -m slow
 
+# the benchmark report (`minwarp bench`: time against error for every method, Table 1-3 analogues, scale)
 bench: setup
+	$(VENV)/bin/minwarp bench --out out/bench
+
+bench-quick: setup
+	$(VENV)/bin/minwarp bench --quick --out out/bench-quick
+
+# LDI ray casting, LDI shading and the reference renderer alone
+bench-foundation: setup
 	$(PY) -m tools.bench_foundation
 
 clean:

@@ -32,7 +32,6 @@ import scipy.linalg
 from flowschema.domain import SampleDomain
 from usd_plugin.errors import MinwarpError
 
-FLOW_FORMAT_VERSION = 1
 #: relative threshold of the rank-revealing QR (below it a direction is dropped)
 RCOND = 1e-13
 #: pilots closer than this (sample-domain units) are merged: the later one gets coefficient 0

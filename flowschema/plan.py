@@ -34,7 +34,6 @@ import numpy as np
 
 from flowschema.domain import SampleDomain
 
-PLAN_FORMAT_VERSION = 1
 #: default ``--tolerance`` of ``plan``, ``bake`` and ``render`` (estimated mean relative RGB error,
 #: :func:`gpu.executor.relative_error`), from the tolerance sweep (``tools.bench.tolerance``, the five
 #: example shots at 128², lit, December 2026): at 0.02 SSIM stays within 0.006 of the fixed p = 1

@@ -24,7 +24,6 @@ from usd_plugin.errors import MinwarpError
 RESOURCES = Path(__file__).resolve().parent / "resources"
 """Directory of the generated ``plugInfo.json`` + ``generatedSchema.usda``."""
 
-PLUGIN_NAME = "minwarp"
 PLAN_TYPE = "MinwarpPlan_1"
 FLOW_TYPE = "MinwarpFlowModel_1"
 LDI_LAYER_API = "MinwarpLdiLayerAPI_1"
