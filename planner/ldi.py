@@ -12,6 +12,8 @@ it and move only visibility over the light samples), its visibility that of the 
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from flowschema.ldi import Ldi
@@ -79,7 +81,7 @@ def render_ldi(
             progress.update(progress.done + idx.size)
         progress.close()
     else:
-        out = _render_aa(ctx, cam, width, height, max_layers, spp, seed, log)
+        out = _render_aa(ctx, cam, width, height, max_layers, spp, log)
     return Ldi(
         **out,
         camera=snapshot.camera,
@@ -123,16 +125,24 @@ def _texels(ctx, hits: Hits, origins: np.ndarray, dirs: np.ndarray) -> dict[str,
 _FILTERED = ("color", "albedo")
 
 
-def _render_aa(ctx, cam, width: int, height: int, max_layers: int, spp: int, seed: int, log) -> dict:
+def _render_aa(ctx, cam, width: int, height: int, max_layers: int, spp: int, log) -> dict:
     """LDI arrays from ``spp`` sub-pixel rays per pixel (:mod:`planner.ldi_aa`); ``alpha`` = coverage."""
-    snapshot, rs, lights, object_ids = ctx[:4]
-    surf = cluster_surfaces(rs, cam, object_ids, spp, max_layers, seed)
+    snapshot, rs, lights, object_ids, rng, dome_samples, gi, gi_rng = ctx
+    surf = cluster_surfaces(rs, cam, object_ids, spp, max_layers)
     out = _empty_ldi_arrays(max(1, surf.n_layers), height, width, len(lights))
     progress = Progress("LDI shading", surf.entry_surface.size, log, unit="sub-pixel hits")
-    sub = _texels(ctx, surf.entry_hits, surf.entry_origin, surf.entry_dir)  # every sub-ray hit, shaded
+    # every sub-ray hit shaded; the texel's indirect estimate (--shading gi) is split over its
+    # ``spp`` sub-rays: its colour is their mean, so it gets the paths of a one-ray texel, not spp
+    # times as many. (The dome's occlusion rays are not split: splitting them made Dancing Dummies'
+    # AA root noisier, lit 128² 4 rays .9818 -> .9749 SSIM, for a cost that lit shading can afford.)
+    sub_gi = dataclasses.replace(gi, spp=max(1, -(-gi.spp // spp))) if gi is not None else None
+    sub_ctx = (snapshot, rs, lights, object_ids, rng, dome_samples, sub_gi, gi_rng)
+    sub = _texels(sub_ctx, surf.entry_hits, surf.entry_origin, surf.entry_dir)
     progress.update(surf.entry_surface.size)
     progress.close()
-    values = _texels(ctx, surf.centre, surf.centre_origin, surf.centre_dir)
+    # geometry, irradiance and visibility of the centre ray; its colour is replaced by the
+    # sub-rays' mean below, so no indirect light is traced for it
+    values = _texels(ctx[:6] + (None, gi_rng), surf.centre, surf.centre_origin, surf.centre_dir)
     count = np.bincount(surf.entry_surface, minlength=surf.pixel.size).astype(np.float64)
     for name in _FILTERED:
         if name not in sub:

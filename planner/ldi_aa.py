@@ -1,8 +1,9 @@
-"""Anti-aliased root LDI texels from jittered sub-pixel rays (past the paper's §6.4 limitation).
+"""Anti-aliased root LDI texels from sub-pixel rays (past the paper's §6.4 limitation).
 
 The paper's LDI holds one visibility sample per pixel, so in-focus silhouettes are jagged and
-every warped copy of a silhouette is hard-edged. Here each pixel casts ``spp`` jittered pinhole
-rays (a Latin-hypercube pattern over the pixel square, one permutation per pixel, seeded) and
+every warped copy of a silhouette is hard-edged. Here each pixel casts ``spp`` pinhole
+rays (one centred Sobol' pattern over the pixel square, the same in every pixel:
+:func:`subpixel_offsets`) and
 finds every surface along each (:meth:`planner.raytrace.RayScene.all_hits`). The hits of one
 pixel are grouped into *surfaces*: the key of a hit is ``(object id, n)`` with n the number of
 earlier hits of the same object on the same sub-ray (a closed object's front and back are two
@@ -30,26 +31,28 @@ Surfaces are ordered front to back by their nearest hit and the first ``max_laye
 executors composite a pixel's layers front to back with alpha = coverage (:mod:`gpu.cpu`), so a
 partly covered silhouette texel blends with what lies behind it.
 
-Measured (2 busy cores, CPU executor, SSIM / PSNR against ``minwarp reference`` at 64 spp; wall
-times are noisy, several developers share the machine):
+Measured (2 cores shared with other jobs, CPU executor, SSIM / PSNR against ``minwarp reference``
+at 64 spp, lit 128², the default tolerance; December 2026):
 
-=================================================  ===========================  ===========================
-shot                                               ``--ldi-spp 1`` (paper)      ``--ldi-spp 4``
-=================================================  ===========================  ===========================
-Bouncing Cubes, lit 128², mb + soft shadows        .9736 / 30.81 dB, 268 s      .9741 / 31.58 dB, 535 s
-Garden, lit 128², dof                              .9601 / 31.60 dB, 8.1 s      .9676 / 34.20 dB, 11.4 s
-Dancing Dummies, lit 128², mb                      .9344 / 26.70 dB, 2.0 s      .9767 / 32.07 dB, 3.0 s
-Space Station, lit 128², mb + dof                  .9837 / 32.67 dB, 12.7 s     .9813 / 32.44 dB, 10.3 s
-StandardShaderBall, albedo 256², f/2.8, focus 23   .9886 / 45.27 dB, 308 s      .9867 / 44.46 dB, 364 s
-slanted in-focus edge, albedo 48x32 (tests)        mean edge error e            < 0.4 e with 16 rays
-=================================================  ===========================  ===========================
+=====================================  ==================  =========================  ===========================
+shot                                   ``--ldi-spp 1``     ``4``, per-pixel random     ``4``, :func:`subpixel_offsets`
+=====================================  ==================  =========================  ===========================
+Bouncing Cubes, mb + soft shadows      .9725 / 30.60 dB    .9738 / 31.52 dB           .9735 / 31.57 dB
+Dancing Dummies, mb                    .9412 / 27.32 dB    .9775 / 32.44 dB           .9818 / 33.72 dB
+Garden, dof                            .9635 / 31.91 dB    .9702 / 34.47 dB           .9784 / 36.04 dB
+Space Station, mb + dof                .9838 / 32.63 dB    .9812 / 32.34 dB           .9830 / 32.65 dB
+Vehicle, soft shadows                  .9815 / 33.05 dB    .9764 / 34.74 dB           .9769 / 35.24 dB (16 rays: .9836 / 37.11)
+=====================================  ==================  =========================  ===========================
 
-The default stays 1 (``tools.cli.DEFAULT_LDI_SPP``): 4 rays pay on three example shots
-(Dancing Dummies +5.4 dB, Garden +2.6 dB for 1.4x the time) but lower Space Station's SSIM
-below its target and StandardShaderBall's, a real scene with up to 15
-surfaces per ray under a >= 8 px blur (a guess, not verified: the extra surfaces the sub-rays
-add per pixel compete with the deep layers for the layer budget). Not measured for lack of time: a
-2x supersampled LDI reconstructed in aggregation (the issue's other option).
+(The random pattern was a per-pixel Latin hypercube; with it 2 rays scored below 1 on every shot.)
+The default stays 1 (``tools.cli.DEFAULT_LDI_SPP``) for cost, not accuracy: the shading stage
+costs spp + 1 shaded hits per texel (1.2-1.9 s against 0.05-0.36 s at 1 ray on these shots under
+load), and partly covered silhouette texels need the surfaces behind them, so shots that need no
+back layers keep them (Vehicle: 4 layers instead of 1), which multiplies the replay of soft-shadow
+shots. On DOF / motion-blur shots ``--ldi-spp 4`` is the better setting (Garden +4.1 dB, Dancing
+Dummies +6.4 dB). Earlier (random pattern) StandardShaderBall, albedo 256², f/2.8, scored .9886 at
+1 ray and .9867 at 4, a real scene with up to 15 surfaces per ray under a >= 8 px blur; not re-measured
+with this pattern.
 """
 
 from __future__ import annotations
@@ -93,23 +96,32 @@ class Surfaces:
         return int(self.layer.max(initial=-1)) + 1
 
 
-def subpixel_offsets(n_pixels: int, spp: int, seed: int) -> np.ndarray:
-    """(n_pixels, spp, 2) float64 offsets in [0, 1)^2 from the pixel's corner: a Latin hypercube
-    (x stratified, y stratified under a per-pixel random permutation), jittered; seeded."""
-    rng = np.random.default_rng([int(seed), 0xA11A5])
-    strata = (np.arange(spp) + rng.random((n_pixels, spp))) / spp
-    perm = np.argsort(rng.random((n_pixels, spp)), axis=1)
-    ys = (perm + rng.random((n_pixels, spp))) / spp
-    return np.stack([strata, ys], axis=-1)
+def subpixel_offsets(spp: int) -> np.ndarray:
+    """(spp, 2) float64 offsets in [0, 1)^2 from a pixel's corner, the same for every pixel: the
+    first ``spp`` points of the unscrambled 2-D Sobol' sequence (for ``spp`` a power of two a
+    (0, m, 2)-net: one point in every elementary interval of area 1/spp, so N-rooks in x and y),
+    shifted (mod 1) so their mean is the pixel centre. One point is the centre ray itself.
+
+    Why one pattern for all pixels, not a per-pixel random one: a texel's colour is then a fixed
+    box-like filter of the pixel, not a noisy estimate of it; noise in the root is copied into
+    every warped sample and survives aggregation wherever the blur is small. Measured against the
+    64-spp reference, lit 128², 4 rays (per-pixel Latin hypercube -> this pattern): Dancing
+    Dummies .9775 -> .9818 SSIM, Garden .9702 -> .9784, Space Station .9812 -> .9830, Vehicle
+    .9764 -> .9769; 2 rays were worse than 1 on every shot with the random pattern."""
+    from scipy.stats import qmc
+
+    n = 1 << int(np.ceil(np.log2(max(1, spp))))
+    pts = qmc.Sobol(2, scramble=False).random(n)[:spp]
+    return (pts + (0.5 - pts.mean(axis=0))) % 1.0
 
 
-def cluster_surfaces(rs: RayScene, cam, object_ids: np.ndarray, spp: int, max_layers: int, seed: int) -> Surfaces:
-    """Cast ``spp`` jittered sub-rays per pixel of ``cam`` (a :class:`planner.camera.ThinLensCamera`)
+def cluster_surfaces(rs: RayScene, cam, object_ids: np.ndarray, spp: int, max_layers: int) -> Surfaces:
+    """Cast ``spp`` sub-rays per pixel of ``cam`` (a :class:`planner.camera.ThinLensCamera`)
     through ``rs`` and group their hits into at most ``max_layers`` surfaces per pixel (module
     docstring). ``object_ids`` (n_items,) int: the object id of every snapshot item."""
     n_px = cam.width * cam.height
     xc, yc = cam.pixel_centres()
-    off = subpixel_offsets(n_px, spp, seed)
+    off = np.broadcast_to(subpixel_offsets(spp), (n_px, spp, 2))
     sx = (np.floor(xc)[:, None] + off[..., 0]).ravel()
     sy = (np.floor(yc)[:, None] + off[..., 1]).ravel()
     origins, dirs = cam.world_rays(sx, sy)

@@ -898,14 +898,15 @@ def _shot_args(p: argparse.ArgumentParser) -> None:
 
 
 #: sub-pixel rays per LDI pixel by default: 1, the paper's LDI (planner.ldi_aa's docstring has the
-#: measurements: 4 helps in-focus silhouettes, Garden and Bouncing Cubes, but costs time and, with a
-#: blur of >= 8 px, StandardShaderBall some SSIM, so it is asked for, not the default)
+#: measurements: 4 rays gain 1-6 dB on every example shot and SSIM on DOF / motion-blur shots, but
+#: cost shading time and, on shots that needed no back layers, the layers behind partly covered
+#: silhouettes: asked for, not the default)
 DEFAULT_LDI_SPP = 1
 
 
 def _ldi_spp_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ldi-spp", type=_positive_int, default=DEFAULT_LDI_SPP, metavar="N",
-                   help=f"jittered sub-pixel rays per LDI pixel: anti-aliased coverage and box-filtered shading; "
+                   help=f"sub-pixel rays per LDI pixel (one centred pattern): anti-aliased coverage and box-filtered shading; "
                         f"1 = one ray per pixel (default {DEFAULT_LDI_SPP})")
 
 

@@ -89,3 +89,17 @@ def test_the_back_of_a_closed_object_at_its_silhouette_is_not_composited_twice()
     assert ldi.layer_count == 3 and list(ldi.object_id[:, row, 16]) == [0, 1, -1]
     assert ldi.alpha[0, row, 16] == pytest.approx(0.5, abs=1.0 / 16) and ldi.alpha[1, row, 16] == 1.0
     assert list(ldi.object_id[:3, row, 10]) == [0, 0, 1]  # inside: the back face is kept (hidden, revealable)
+
+
+@pytest.mark.parametrize("spp", [1, 2, 3, 4, 8, 16])
+def test_subpixel_pattern_is_centred_and_stratified(spp):
+    """One pattern for every pixel (no per-pixel noise in the root), centred on the pixel centre,
+    and for a power of two one ray in every row and every column stratum of 1/spp (N-rooks)."""
+    from planner.ldi_aa import subpixel_offsets
+
+    off = subpixel_offsets(spp)
+    assert off.shape == (spp, 2) and np.all((off >= 0.0) & (off < 1.0))
+    np.testing.assert_allclose(off.mean(axis=0), 0.5, atol=1e-12)
+    if spp & (spp - 1) == 0:
+        for axis in (0, 1):
+            assert sorted(np.floor(off[:, axis] * spp).astype(int)) == list(range(spp))
