@@ -550,11 +550,13 @@ def cmd_photo(args) -> int:
                          pair_baseline=args.pair_baseline, doffs=args.doffs)
     folder = Path(args.keep_usd) if args.keep_usd else Path(tempfile.mkdtemp(prefix=".minwarp-photo-", dir=out.parent))
     try:
+        if args.view and args.outputs != "single":
+            raise MinwarpError(f"--view {args.view:g} with --outputs {args.outputs}: one novel view is a single output")
+        baseline = args.baseline if args.baseline is not None else shot.baseline
         stage = ph.author_stage(shot, folder, fstop=args.fstop or 0.0, aperture=args.aperture,
                                 sensor_width_mm=args.sensor_width, focus_distance=args.focus_distance,
-                                camera_motion=motion)
+                                camera_motion=motion, view=args.view, baseline=baseline)
         w, h = shot.size
-        baseline = args.baseline if args.baseline is not None else shot.baseline
         settings = BakeSettings(camera=ph.CAMERA_PATH, frame=1.0, res=(w, h), effects=args.effects, outputs=args.outputs,
                                 p=args.p, pilots=args.pilots, layers=args.layers, shading="albedo", seed=args.seed,
                                 max_samples=args.max_samples, raise_p=args.raise_p, baseline=baseline)
@@ -812,6 +814,9 @@ def _parser() -> argparse.ArgumentParser:
                        help="camera motion over the shutter, metres and degrees, camera space")
     photo.add_argument("--outputs", default="single", help="single | stereo | lightfield:NxM")
     photo.add_argument("--baseline", type=float, default=None, help="view baseline, metres (default: the pair's)")
+    photo.add_argument("--view", type=float, default=0.0, metavar="U",
+                       help="one novel view, in half baselines: -1 and 1 are the eyes (a stereo photo is view -1, "
+                            "so 1 is the pair's right camera), 0 half-way (default 0)")
     photo.add_argument("--p", type=float, default=1.0, help="largest pixel motion per warp (default 1)")
     photo.add_argument("--pilots", type=int, default=12, help="pilot samples (default 12)")
     photo.add_argument("--layers", type=_positive_int, default=4, help="most LDI layers (default 4)")

@@ -27,7 +27,11 @@ eye its own camera's principal point (doffs = the right's minus the left's, pixe
 they converge at :data:`FAR_FOCUS`); with depth of field they converge at the focus distance,
 minwarp's stereo convention. depth = baseline * f / (disparity + doffs)
 (Middlebury ``calib.json``); the root LDI, rendered from view 0, keeps the left image's surfaces
-behind the front one as further layers.
+behind the front one as further layers. ``--view=U`` moves the shot's camera to view U (its
+position and the principal point minwarp's views have there), so one novel view is rendered from
+its own root: the photo resampled once. Measured on Middlebury Motorcycle at 185x125: the right
+view by ``--view 1`` scores 28.8 dB PSNR on the co-visible pixels, a z-buffered splat 27.3 dB, the
+right eye of ``--outputs stereo`` (two resamplings, through view 0) 23.8 dB.
 
 Holes. Output pixels no source reaches (alpha < :data:`DEFINED_ALPHA`) are filled by pull-push
 (:func:`planner.pullpush.pull_push` of the straight colour, weights = alpha, so a partly covered
@@ -232,8 +236,14 @@ def quad_corners(depth: np.ndarray, tolerance: float = EDGE_TOLERANCE) -> np.nda
 
 def author_stage(photo: Photo, folder: Path, *, fstop: float = 0.0, aperture: float | None = None,
                  sensor_width_mm: float = DEFAULT_SENSOR_MM, focus_distance: float | None = None,
-                 camera_motion: tuple[float, ...] | None = None) -> Path:
-    """Write the photo's shot (module doc) as ``folder/photo.usdc`` + its texture; the stage path."""
+                 camera_motion: tuple[float, ...] | None = None, view: float = 0.0,
+                 baseline: float | None = None) -> Path:
+    """Write the photo's shot (module doc) as ``folder/photo.usdc`` + its texture; the stage path.
+
+    ``view`` (``--view=U``, in half baselines; ``baseline`` metres, default the pair's): the shot's
+    camera is view U instead of view 0, with the principal point minwarp's views have there (they
+    converge at the focus distance), so the root LDI is rendered from U and a pinhole render is the
+    novel view itself, one resampling of the photo. For a pair, view 1 is the right camera exactly."""
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
 
     from flowschema.images import encode_exr
@@ -302,9 +312,6 @@ def author_stage(photo: Photo, folder: Path, *, fstop: float = 0.0, aperture: fl
     cam.CreateHorizontalApertureAttr(w / k.fx * focal_m * 10.0)
     cam.CreateVerticalApertureAttr(h / k.fy * focal_m * 10.0)
     # principal point: the film centre is at pixel ((W - 1) / 2, (H - 1) / 2); offsets in film units
-    cx = k.cx + 0.5 * photo.doffs  # a pair's view 0 has the mean of the two principal points
-    cam.CreateHorizontalApertureOffsetAttr(((w - 1) / 2.0 - cx) / k.fx * focal_m * 10.0)
-    cam.CreateVerticalApertureOffsetAttr(-((h - 1) / 2.0 - k.cy) / k.fy * focal_m * 10.0)
     zs = z[valid]
     cam.CreateClippingRangeAttr(Gf.Vec2f(float(0.5 * zs.min()), float(2.0 * zs.max())))
     if aperture is not None:
@@ -321,8 +328,20 @@ def author_stage(photo: Photo, folder: Path, *, fstop: float = 0.0, aperture: fl
         else:
             focus_distance = float(np.median(zs))
     cam.CreateFocusDistanceAttr(float(focus_distance))
+    view_baseline = photo.baseline if baseline is None else baseline
+    if view and not (view_baseline and view_baseline > 0 and math.isfinite(view_baseline)):
+        raise MinwarpError(f"--view {view:g}: needs a baseline (--baseline metres, or a stereo pair's)")
+    if not math.isfinite(view):
+        raise MinwarpError(f"--view {view}: must be a finite number of half baselines")
+    shift = view * 0.5 * view_baseline if view else 0.0  # metres right of view 0
+    # principal point: the film centre is at pixel ((W - 1) / 2, (H - 1) / 2); offsets in film units.
+    # A pair's view 0 has the mean of the two principal points; view U's is shifted so that the
+    # views converge at the focus distance (for a pair: baseline * f / doffs, so view 1 = the right camera)
+    cx = k.cx + 0.5 * photo.doffs + shift * k.fx / focus_distance
+    cam.CreateHorizontalApertureOffsetAttr(((w - 1) / 2.0 - cx) / k.fx * focal_m * 10.0)
+    cam.CreateVerticalApertureOffsetAttr(-((h - 1) / 2.0 - k.cy) / k.fy * focal_m * 10.0)
     xform = UsdGeom.Xformable(cam)
-    offset = Gf.Vec3d(0.5 * photo.baseline, 0.0, 0.0) if photo.baseline else Gf.Vec3d(0.0)
+    offset = Gf.Vec3d(0.5 * (photo.baseline or 0.0) + shift, 0.0, 0.0)
     if camera_motion:
         m = list(camera_motion) + [0.0] * (6 - len(camera_motion))
         translate, rotate = xform.AddTranslateOp(), xform.AddRotateXYZOp()

@@ -140,13 +140,47 @@ def test_the_right_view_of_a_stereo_pair(motorcycle, tmp_path):
     ours, plain, unwarped = psnr(np.clip(right[..., :3], 0, 1), truth), psnr(splat, truth), psnr(left, truth)
     print(f"right view: minwarp {ours:.2f} dB, plain splat {plain:.2f} dB, the left image itself {unwarped:.2f} dB "
           f"on {100 * covisible.mean():.0f} % co-visible pixels")
-    # measured (185x125): minwarp 24.4, splat 27.3, left image 15.8 dB. The issue's target (above
-    # the splat) is not met: the root is view 0, so the left image is resampled twice
+    # measured (185x125): minwarp 23.8, splat 27.3, left image 14.8 dB: the stereo output's root is
+    # view 0, so the left image is resampled twice; `--view 1` (the test below) resamples it once
     assert ours > unwarped + 6.0 and ours > 22.0, (ours, plain, unwarped)
     assert (right[..., 3] >= 0.99).mean() >= 0.97
     valid = disp > 0
     l_psnr = -10 * np.log10(np.mean((np.clip(left_out[..., :3], 0, 1)[valid] - left[valid]) ** 2))
     assert l_psnr > 24.0, l_psnr  # the left eye is the left photo (resampled through view 0)
+
+
+def _splat_right(left, disp):
+    """A z-buffered forward splat of the left image by its disparity: (image, co-visible mask)."""
+    h, w = disp.shape
+    splat = np.zeros((h, w, 3))
+    best = np.full((h, w), -np.inf)
+    for y, x in zip(*np.nonzero(disp > 0)):
+        xr = int(round(x - disp[y, x]))
+        if 0 <= xr < w and disp[y, x] > best[y, xr]:
+            best[y, xr], splat[y, xr] = disp[y, x], left[y, x]
+    return splat, np.isfinite(best)
+
+
+def test_view_1_of_a_stereo_photo_is_the_right_camera(motorcycle, tmp_path):
+    """``--view 1``: the shot's camera is the pair's right camera, so the right view is one
+    resampling of the left photo; on the co-visible pixels it beats the plain z-buffered splat."""
+    d = motorcycle
+    assert main(["photo", str(d / "left.png"), "--disparity", str(d / "disp.npy"), "--view", "1",
+                 "--backend", "cpu", "-q", "-o", str(tmp_path / "r.exr")]) == 0
+    right = _read(tmp_path / "r.exr", oiio.FLOAT)
+    left = srgb_decode(_read(d / "left.png") / 255.0)
+    truth = srgb_decode(_read(d / "right.png") / 255.0)
+    splat, covisible = _splat_right(left, np.load(d / "disp.npy"))
+    psnr = lambda a: -10 * np.log10(np.mean((a[covisible] - truth[covisible]) ** 2))  # noqa: E731
+    ours, plain = psnr(np.clip(right[..., :3], 0, 1)), psnr(splat)
+    print(f"--view 1: minwarp {ours:.2f} dB, plain splat {plain:.2f} dB on {100 * covisible.mean():.0f} % co-visible pixels")
+    assert ours > plain, (ours, plain)
+    assert (right[..., 3] >= 0.99).mean() >= 0.97
+    assert main(["photo", str(d / "left.png"), "--disparity", str(d / "disp.npy"), "--view", "-1",
+                 "--backend", "cpu", "-q", "-o", str(tmp_path / "l.exr")]) == 0
+    back = np.clip(_read(tmp_path / "l.exr", oiio.FLOAT)[..., :3], 0, 1)
+    valid = np.load(d / "disp.npy") > 0
+    assert -10 * np.log10(np.mean((back[valid] - left[valid]) ** 2)) > 40.0  # view -1 is the photo itself
 
 
 def test_bad_photo_input_is_one_line(tum, tmp_path, capsys):
