@@ -191,6 +191,9 @@ def test_bad_photo_input_is_one_line(tum, tmp_path, capsys):
         ([color, "--depth", depth], "no intrinsics"),
         ([color, "--depth", depth, "--intrinsics", "100,150,80,60"], "square pixels"),
         ([color, "--depth", depth, "--intrinsics", "1,2"], "FX,FY,CX,CY"),
+        ([color, "--depth", depth, "--intrinsics", ",".join(map(str, k)), "--view", "1"], "needs a baseline"),
+        ([color, "--depth", depth, "--intrinsics", ",".join(map(str, k)), "--view", "1", "--baseline", "0.1",
+          "--outputs", "stereo"], "single output"),
     ]:
         assert main(["photo", *argv, "-o", str(tmp_path / "x.exr")]) == 2
         err = capsys.readouterr().err.strip().splitlines()
