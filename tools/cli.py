@@ -593,7 +593,11 @@ def cmd_view(args) -> int:
 
     if args.screenshot is not None and args.screenshot.suffix.lower() != ".png":
         raise MinwarpError(f"--screenshot {args.screenshot}: expected a .png file")
-    session = open_session(args.scene, _bake_settings(args), backend=args.backend, reference=args.reference, log=_err)
+    from tools.view.display import ocio_display
+
+    display = ocio_display(args.ocio_display, args.ocio_view)
+    session = open_session(args.scene, _bake_settings(args), backend=args.backend, reference=args.reference, log=_err,
+                           display=display)
     if args.screenshot is not None and not os.environ.get("DISPLAY"):  # headless: the same pixels, no window
         session.start_replay()
         session.wait()
@@ -788,6 +792,11 @@ def _parser() -> argparse.ArgumentParser:
     view.add_argument("--backend", choices=("auto", "gl", "cpu"), default="auto", help="replay backend (default auto)")
     view.add_argument("--reference", type=Path, default=None, metavar="REF.exr",
                       help="ground truth for the A/B key and SSIM / PSNR (e.g. from minwarp reference)")
+    view.add_argument("--ocio-display", default=None, metavar="NAME",
+                      help="show the image through this OCIO display ($OCIO, else OCIO's built-in CG config; "
+                           "default: the PNG previews' sRGB encoding)")
+    view.add_argument("--ocio-view", default=None, metavar="NAME",
+                      help="the OCIO view of --ocio-display (default: the config's default view)")
     view.add_argument("--screenshot", type=Path, default=None, metavar="OUT.png",
                       help="save the viewport 1:1 once the replay has finished, then exit")
     _verbosity_args(view)

@@ -4,6 +4,7 @@ render."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 import subprocess
@@ -20,6 +21,7 @@ from tools.cli import main
 from tools.quality import ssim_psnr
 from tools.view import window
 from tools.view.session import open_session
+from usd_plugin.errors import MinwarpError
 
 REPO = Path(__file__).resolve().parents[2]
 RES = (48, 40)
@@ -100,6 +102,37 @@ def test_the_status_line_shows_the_stop_rules_estimate(tmp_path):
     fixed.wait()
     assert not np.isfinite(fixed.status.estimated_error)
     assert "est. error" not in window.status_lines(fixed)[0]
+
+
+def test_an_ocio_display_transforms_the_viewport(tmp_path, capsys):
+    """OCIO's sRGB display without tone mapping is the previews' sRGB encoding (an independent
+    implementation of the same curve: within one code value); its ACES 2.0 view tone-maps (a
+    different picture); 'o' switches back; unknown names are one line naming the choices."""
+    from tools.view.display import ocio_display
+
+    scene = _scene(tmp_path / "s.usda")
+    plain = open_session(scene, _settings(), backend="cpu")
+    plain.start_replay()
+    plain.wait()
+    srgb = plain.viewport().astype(int)
+    untoned = dataclasses.replace(plain, display=ocio_display("sRGB - Display", "Un-tone-mapped"))
+    assert np.abs(untoned.viewport().astype(int) - srgb).max() <= 1
+    aces = dataclasses.replace(plain, display=ocio_display("sRGB - Display", None))  # the config's default view
+    assert aces.display.view.startswith("ACES")
+    toned = aces.viewport().astype(int)
+    assert np.abs(toned - srgb).mean() > 5.0
+    assert "OCIO sRGB - Display / ACES" in window.status_lines(aces)[0]
+    aces.use_display = False  # the 'o' key
+    np.testing.assert_array_equal(aces.viewport(), srgb)
+    aces.use_display = True
+    aces.set_mode("depth")  # a picture, not radiance: not transformed
+    np.testing.assert_array_equal(aces.viewport(), dataclasses.replace(aces, display=None).viewport())
+    with pytest.raises(MinwarpError, match="--ocio-view 'Nope'.*Un-tone-mapped"):
+        ocio_display("sRGB - Display", "Nope")
+    assert main(["view", str(scene), "--res", "48x40", "--ocio-display", "Nope", "--screenshot",
+                 str(tmp_path / "x.png")]) == 2
+    assert "--ocio-display 'Nope'" in capsys.readouterr().err.strip().splitlines()[-1]
+    assert not (tmp_path / "x.png").exists()
 
 
 def test_a_click_refocuses_without_reshading(tmp_path):

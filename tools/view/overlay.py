@@ -11,6 +11,7 @@ KEYS = (
     ("[ / ]", "f-stop down / up one stop (re-plans)"),
     ("- / =", "exposure down / up half a stop"),
     ("a", "A/B: the reference (--reference) against the replay"),
+    ("o", "OCIO display (--ocio-display / --ocio-view) or the previews' sRGB encoding"),
     ("s", "save the viewport as a PNG beside the output"),
     ("h", "this help"),
     ("q / esc", "quit"),

@@ -8,8 +8,9 @@ after ~1/16 of the work and the whole replay costs under twice a single one. A c
 (refocus, f-stop) cancels the replay in flight between two steps and starts a new one.
 
 Viewport. The image of the current mode, times ``2 ** exposure``, sRGB-encoded and clamped to
-8 bits exactly as the PNG previews (:func:`flowschema.images.srgb_encode`), 1:1 in pixels, the
-frame without the LDI's guard band. Modes (what the plan's outputs allow):
+8 bits exactly as the PNG previews (:func:`flowschema.images.srgb_encode`), or through an OCIO
+display / view (``--ocio-display`` / ``--ocio-view``, :mod:`tools.view.display`; the 'o' key
+switches between the two), 1:1 in pixels, the frame without the LDI's guard band. Modes (what the plan's outputs allow):
 ``beauty`` (single or the upsampled frame / light-field view the scrubber selects),
 ``left`` / ``right`` / ``anaglyph`` (stereo: red from the left eye, green and blue from the
 right), ``layer`` (LDI layer k's shaded colour), ``depth`` (LDI layer 0's camera depth, near
@@ -79,6 +80,8 @@ class ViewSession:
     mode: str = "beauty"
     index: int = 0  # light-field view / upsampled frame, LDI layer, or flow sample
     exposure: float = 0.0
+    display: object | None = None  # tools.view.display.OcioDisplay, None: the previews' sRGB encoding
+    use_display: bool = True  # the 'o' key: the OCIO display (when there is one) or the sRGB encoding
     show_reference: bool = False
     status: Status = field(default_factory=Status)
     images: dict = field(default_factory=dict)
@@ -199,14 +202,24 @@ class ViewSession:
         return np.concatenate([left[..., :1], right[..., 1:3]], axis=-1)  # anaglyph: red from the left eye
 
     def viewport(self) -> np.ndarray:
-        """(H, W, 3) uint8: the current image, exposed and sRGB-encoded as the PNG previews."""
+        """(H, W, 3) uint8: the current image, exposed, and sRGB-encoded as the PNG previews or
+        through the OCIO display (module doc). The depth and flow modes are pictures, not
+        radiance: they are always shown as they are encoded."""
         from flowschema.images import srgb_encode
 
         w, h = self.ldi.frame_size
         img = self.current_image()
         if img is None:
             return np.zeros((h, w, 3), np.uint8)
-        return np.round(srgb_encode(np.asarray(img, np.float64) * 2.0 ** self.exposure) * 255.0).astype(np.uint8)
+        exposed = np.asarray(img, np.float64) * 2.0 ** self.exposure
+        if self.display is not None and self.use_display and self.mode not in ("depth", "flow"):
+            return self.display.encode(exposed)
+        return np.round(srgb_encode(exposed) * 255.0).astype(np.uint8)
+
+    @property
+    def display_label(self) -> str:
+        """What the viewport's encoding is, for the status line."""
+        return self.display.label if self.display is not None and self.use_display else "sRGB"
 
     def metrics(self) -> tuple[float, float] | None:
         """(SSIM, PSNR dB) of the current beauty image against the reference, when there is one."""
@@ -308,9 +321,11 @@ class ViewSession:
         return f"{fstop}, focus {cam.focus_distance:.4g}"
 
 
-def open_session(source: Path, settings, backend: str = "cpu", reference: Path | None = None, log=None) -> ViewSession:
+def open_session(source: Path, settings, backend: str = "cpu", reference: Path | None = None, log=None,
+                 display=None) -> ViewSession:
     """A session on a scene (baked in memory with ``settings``: :class:`tools.bake.BakeSettings`)
-    or on a plan layer (its scene opened for refocusing when it can be)."""
+    or on a plan layer (its scene opened for refocusing when it can be); ``display``: an
+    :class:`tools.view.display.OcioDisplay` for the viewport (None: the previews' sRGB encoding)."""
     from flowschema import usd_io
     from flowschema.images import read_rgba
     from planner.aggregation import output_views
@@ -349,6 +364,7 @@ def open_session(source: Path, settings, backend: str = "cpu", reference: Path |
         w, h = session.ldi.frame_size
         raise MinwarpError(f"--reference {reference}: {ref.shape[1]}x{ref.shape[0]}, the shot is {w}x{h}")
     session.reference = ref
+    session.display = display
     session.status.total = session.plan.n_samples
     return session
 

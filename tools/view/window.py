@@ -45,7 +45,8 @@ def status_lines(session) -> list[str]:
              + f" | {s.done}/{s.total} samples" + (f", {s.ms_per_sample:.1f} ms/sample" if s.done else "")
              + (f" | est. error {s.estimated_error:.4f} (tolerance {s.tolerance:g})"
                 if math.isfinite(s.estimated_error) else "")
-             + f" | {session.camera_text()} | exposure {session.exposure:+.1f}")
+             + f" | {session.camera_text()} | exposure {session.exposure:+.1f}"
+             + (f" | {session.display_label}" if session.display is not None else ""))
     second = []
     m = session.metrics()
     if session.show_reference:
@@ -121,6 +122,8 @@ def run(session, screenshot: Path | None = None, save_dir: Path | None = None, l
             session.exposure -= 0.5
         elif key == keys.EQUAL:
             session.exposure += 0.5
+        elif key == keys.O and session.display is not None:
+            session.use_display = not session.use_display
         elif key == keys.A and session.reference is not None:
             session.show_reference = not session.show_reference
         elif key == keys.H:
