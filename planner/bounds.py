@@ -59,18 +59,14 @@ its leader's maximum is the tile's.
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
-import functools
-import os
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
 
 from flowschema.flow import CardinalBasis, FlowModel, rbf_basis, rbf_basis_gradient
+from planner.threads import in_threads, single_threaded_blas, split_range, workers
 
 DEFAULT_TILE = 16
 #: speeds (pixels per unit of s) below this are a static flow's float noise: 0
@@ -89,8 +85,6 @@ FTOL = 1e-10
 MID_DIMS = 3
 #: extra candidates per dimension from the first ascent's maxima (the second round)
 EXTRA_CANDIDATES = 16
-#: most threads of the candidate passes and of the ascent (each with single-threaded BLAS)
-MAX_WORKERS = 4
 #: box corners are candidates up to this many dimensions (2^n_d of them); beyond, a seeded subset
 MAX_CORNER_DIMS = 6
 #: up to this many pilots the ascent's speed goes through the cardinal matrix (per evaluation
@@ -129,69 +123,6 @@ class Bounds:
         """The MIP level whose cells are ``size`` pixels square (a power of two)."""
         return self.mip[_log2(size)]
 
-
-@functools.lru_cache(maxsize=1)
-def _openblas_local_threads():
-    """NumPy's OpenBLAS ``openblas_set_num_threads_local`` (per calling thread, OpenBLAS >=
-    0.3.27), or None where it cannot be found."""
-    try:
-        with open("/proc/self/maps") as maps:
-            paths = {line.split()[-1] for line in maps if "openblas" in line and "numpy" in line}
-        for path in sorted(paths):
-            fn = getattr(ctypes.CDLL(path), "openblas_set_num_threads_local", None)
-            if fn is not None:
-                fn.argtypes, fn.restype = [ctypes.c_int], ctypes.c_int
-                return fn
-    except (OSError, IndexError):
-        pass
-    return None
-
-
-@contextlib.contextmanager
-def single_threaded_blas():
-    """Run the block's NumPy BLAS calls on one thread (this thread only).
-
-    The products here are thin (K ~ 13 columns): one thread runs them at full speed, while
-    OpenBLAS's worker threads, spinning for work on a machine whose cores are busy, were seen to
-    make them 5-20x slower. A no-op where NumPy's OpenBLAS lacks the per-thread setting."""
-    fn = _openblas_local_threads()
-    if fn is None:
-        yield
-        return
-    previous = fn(1)
-    try:
-        yield
-    finally:
-        fn(previous)
-
-
-def _workers() -> int:
-    try:
-        n = len(os.sched_getaffinity(0))
-    except AttributeError:
-        n = os.cpu_count() or 1
-    return max(1, min(MAX_WORKERS, n))
-
-
-def _in_threads(job, parts: list) -> list:
-    """``[job(part) for part in parts]`` on up to :func:`_workers` threads with single-threaded
-    BLAS (NumPy releases the GIL in its loops and in BLAS).
-
-    The BLAS thread count is set once, by the calling thread, before the workers start, and
-    restored after they have all finished: NumPy's OpenBLAS applies the "per-thread" setting to
-    the whole process, so workers that each set and restored it changed it while another was
-    inside a BLAS call (the only thread-safety hazard found hunting the heap corruption of
-    issue 19; OpenBLAS does not promise that is safe)."""
-    if len(parts) <= 1 or _workers() == 1:
-        return [job(part) for part in parts]
-    with single_threaded_blas(), ThreadPoolExecutor(min(_workers(), len(parts))) as pool:
-        return list(pool.map(job, parts))
-
-
-def _split(n: int, parts: int, quantum: int = 1) -> list[tuple[int, int]]:
-    """``parts`` contiguous ranges covering [0, n), boundaries on multiples of ``quantum``."""
-    cuts = sorted({min(n, int(round(n * i / parts / quantum)) * quantum) for i in range(parts + 1)} | {n})
-    return [(a, b) for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
 
 # ---------------------------------------------------------------------------------------------
 # the basis as one matrix, and objectives with analytic gradients
@@ -373,15 +304,15 @@ def _ascend_parallel(fun, s0: np.ndarray, lo: np.ndarray, hi: np.ndarray, min_sp
     evaluation touches per trajectory), so that memory stays bounded at any K."""
     m = s0.shape[0]
     batches = -(-m * max(1, width) // ASCENT_ELEMENTS)
-    if batches <= 1 and (m < min_split or _workers() == 1):
+    if batches <= 1 and (m < min_split or workers() == 1):
         return _ascend(fun, s0, lo, hi)
 
     def job(span):
         a, b = span
         return _ascend(lambda s, ids: fun(s, ids + a), s0[a:b], lo[a:b], hi[a:b])
 
-    n_parts = max(batches, _workers() if m >= min_split else 1)
-    parts = _in_threads(job, _split(m, n_parts))
+    n_parts = max(batches, workers() if m >= min_split else 1)
+    parts = in_threads(job, split_range(m, n_parts))
     return np.concatenate([x[0] for x in parts]), np.concatenate([x[1] for x in parts])
 
 # ---------------------------------------------------------------------------------------------
@@ -492,7 +423,7 @@ def candidate_speeds(model: FlowModel, grads: np.ndarray, idx: np.ndarray, chunk
             np.add(x, pr[:, n:], out=x)
             np.max(x.reshape(n_c, n_d, n), axis=0, out=out[:, a:b])
 
-    _in_threads(job, _split(idx.size, _workers(), chunk))
+    in_threads(job, split_range(idx.size, workers(), chunk))
     np.sqrt(out, out=out)
     return out.T
 

@@ -51,7 +51,7 @@ def default_kernel_scale(n_d: int) -> float:
 def factor_pilots(pilots: np.ndarray, poly_degree: int = 1, kernel_scale: float | None = None, hinges=()) -> CardinalBasis:
     """Factor the system of ``pilots`` (K, n_d): the paper's kernel scale, or a smaller one
     (halved until the condition number is at most :data:`MAX_CONDITION`)."""
-    from planner.bounds import single_threaded_blas
+    from planner.threads import single_threaded_blas
 
     n_d = pilots.shape[1]
     a = default_kernel_scale(max(n_d, 1)) if kernel_scale is None else float(kernel_scale)

@@ -45,17 +45,14 @@ from planner.bounds import (
     Bounds,
     _ascend_parallel,
     _block_to_flat,
-    _in_threads,
     _Kernel,
     _log2,
     _ranks,
     _RowBuffer,
-    _split,
     _tile_blocks,
-    _workers,
     candidate_samples,
-    single_threaded_blas,
 )
+from planner.threads import in_threads, single_threaded_blas, split_range, workers
 
 DEFAULT_CLUSTERS = 20
 #: flow AABBs are widened by this many pixels before meeting tiles: a forward flow landing
@@ -130,7 +127,7 @@ def _flow_aabbs(model: FlowModel, tile: int = DEFAULT_TILE, per_tile: int = 1, s
             np.min(pr[:, n:], axis=0, out=box[2, a:b])
             np.max(pr[:, n:], axis=0, out=box[3, a:b])
 
-    _in_threads(job, _split(idx.size, _workers(), chunk))
+    in_threads(job, split_range(idx.size, workers(), chunk))
     box += root[idx][:, [0, 0, 1, 1]].T
     out[idx] = box.T
     t1 = time.perf_counter()

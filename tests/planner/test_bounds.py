@@ -220,7 +220,7 @@ def test_real_shot_bound_against_brute_force(tmp_path):
 
 
 def test_single_threaded_blas_restores_the_setting():
-    from planner.bounds import _openblas_local_threads, single_threaded_blas
+    from planner.threads import _openblas_local_threads, single_threaded_blas
 
     fn = _openblas_local_threads()
     before = None
