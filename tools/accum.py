@@ -53,6 +53,7 @@ SHADOW_SIZE = 1024
 PREFETCH_BYTES = 256 << 20
 
 _LIGHT_KIND = {"distant": 0, "sphere": 1, "rect": 1, "disk": 1, "dome": 2}
+_WRAP_CODE = {"repeat": 0, "clamp": 1, "mirror": 2, "black": 3}
 
 
 def projection_matrix(cam: ThinLensCamera, lens_u: float = 0.0, lens_v: float = 0.0,
@@ -129,6 +130,86 @@ def _frame_of(snapshot) -> _Frame:
     lo, hi = snapshot.bounds()
     return _Frame(np.concatenate(pos).astype(np.float32), np.concatenate(nrm).astype(np.float32),
                   snapshot.camera, shaded_lights(snapshot), lo, hi)
+
+
+@dataclass
+class _Schedule:
+    """The samples' domain values and USD times, and the geometry of their distinct times
+    (evaluated ahead up to :data:`PREFETCH_BYTES`, then on demand)."""
+
+    values: list
+    times: list
+    frames: dict
+    root_snapshot: object
+    root: _Frame
+
+    @classmethod
+    def of(cls, shot, effects, plan) -> "_Schedule":
+        fctx = FlowContext(shot, effects.shutter)
+        values = [sample_values(plan.domain, s) for s in np.asarray(plan.samples, np.float64)]
+        times = [float(fctx.time_of(v["time"])) for v in values]
+        snap = shot.snapshot(effects.root_time)
+        root = _frame_of(snap)
+        frames = {float(effects.root_time): root}
+        per_frame = root.positions.nbytes * 2
+        for t in dict.fromkeys(times):
+            if t not in frames and (len(frames) + 1) * per_frame <= PREFETCH_BYTES:
+                frames[t] = _frame_of(shot.snapshot(t))
+        return cls(values, times, frames, snap, root)
+
+    def frame(self, shot, t: float) -> _Frame:
+        fr = self.frames.get(t)
+        return fr if fr is not None else _frame_of(shot.snapshot(t))
+
+
+@dataclass
+class _Scene:
+    """The GL geometry of one render: vertex buffers, vertex arrays, per-mesh draw ranges."""
+
+    vbo_pos: object
+    vbo_nrm: object
+    scene_vao: object
+    shadow_vao: object
+    ranges: list  # (first vertex, vertex count) per mesh
+    textures: list  # the mesh's texture or None
+    gl_tex: dict  # id(texture) -> GL texture
+    n_vert: int
+
+
+@dataclass
+class _Targets:
+    """The render targets: the pass, per output (rgb, weight, framebuffer), the shadow atlas."""
+
+    pass_tex: object
+    pass_fbo: object
+    acc: list
+    atlas: object | None
+    atlas_fbo: object | None
+    cols: int  # shadow views per atlas row
+
+
+def _sample_camera(fr: _Frame, v: dict, width: int, height: int, baseline: float):
+    """(clip-from-world (4, 4), eye (3,) world) of sample values ``v`` at frame ``fr``: the thin
+    lens at (lens_u, lens_v), the view offset ``0.5 * view_uv * baseline``, clipped depth range."""
+    cam = ThinLensCamera(fr.camera, width, height)
+    view = (0.5 * v["view_u"] * baseline, 0.5 * v["view_v"] * baseline)
+    cfw = fr.camera.camera_from_world
+    near, far = clipped_depth_range(depth_range(cfw, fr.lo, fr.hi), fr.camera.clipping_range)
+    clip = projection_matrix(cam, v["lens_u"], v["lens_v"], view, near, far) @ cfw
+    eye_c = np.zeros(3) if cam.lens_radius <= 0.0 and not any(view) else cam.lens_point(v["lens_u"], v["lens_v"], view)
+    eye = fr.camera.world_from_camera[:3, :3] @ eye_c + fr.camera.world_from_camera[:3, 3]
+    return clip, eye
+
+
+def _read_accumulators(targets: _Targets, width: int, height: int, n_c: int):
+    """(acc_rgb (outputs, H, W, 3), acc_w (outputs, H, W, n_c)) float64 read back, rows top down."""
+    n_o = len(targets.acc)
+    acc_rgb = np.zeros((n_o, height, width, 3), np.float64)
+    acc_w = np.zeros((n_o, height, width, n_c), np.float64)
+    for o, (a_rgb, a_w, _) in enumerate(targets.acc):
+        acc_rgb[o] = np.frombuffer(a_rgb.read(), np.float32).reshape(height, width, 4)[::-1][..., :3]
+        acc_w[o] = np.frombuffer(a_w.read(), np.float32).reshape(height, width, 4)[::-1][..., :n_c]
+    return acc_rgb, acc_w
 
 
 def _look_at(eye: np.ndarray, forward: np.ndarray) -> np.ndarray:
@@ -244,37 +325,83 @@ class AccumRenderer:
         """Render ``plan``'s samples of ``shot`` at ``width x height``: {output: (H, W, 4) float32}.
 
         ``baseline`` (scene units) scales view_u / view_v (default :func:`tools.bake.default_baseline`).
+        One pass per sample (module docstring): its geometry's time, the sample's camera, its
+        lights with their shadow maps, the pass, and the pass added to the outputs' accumulators
+        with the aggregation row.
         """
-        mgl = self._mgl
-        ctx = self.ctx
         if shading not in ("lit", "albedo"):
             raise MinwarpError(f"--shading {shading!r}: expected lit or albedo")
-        names = tuple(plan.domain.names)
-        if "wavelength" in names:
+        if "wavelength" in plan.domain.names:
             raise MinwarpError("accum: the wavelength dimension (chromatic aberration) is not supported")
+        ctx = self.ctx
         t_start = _time.perf_counter()
         prev_fbo = ctx.fbo or ctx.detect_framebuffer(0)  # bound again before our framebuffers are released
-        fctx = FlowContext(shot, effects.shutter)
-        samples = np.asarray(plan.samples, np.float64)
-        n_s = samples.shape[0]
-        values = [sample_values(plan.domain, s) for s in samples]
-        times = [float(fctx.time_of(v["time"])) for v in values]
-
-        frames: dict[float, _Frame] = {}
-        snap = shot.snapshot(effects.root_time)
-        root = _frame_of(snap)
-        frames[float(effects.root_time)] = root
+        sched = _Schedule.of(shot, effects, plan)
         if baseline is None:
             from tools.bake import default_baseline
 
-            baseline = default_baseline(root.camera)
-        per_frame = root.positions.nbytes * 2
-        for t in dict.fromkeys(times):
-            if t not in frames and (len(frames) + 1) * per_frame <= PREFETCH_BYTES:
-                frames[t] = _frame_of(shot.snapshot(t))
+            baseline = default_baseline(sched.root.camera)
         prepare_s = _time.perf_counter() - t_start
+        lit = shading == "lit"
+        res: list = []  # GL objects of this render, released at the end
+        try:
+            scene = self._upload_scene(sched.root_snapshot, res)
+            targets = self._targets(plan, width, height, sched.root.lights if lit else (), res)
+            self._set(self.scene_prog, "lit", int(lit))
+            self._set(self.scene_prog, "albedo_tex", 0)
+            self._set(self.scene_prog, "shadow_atlas", 1)
+            self._set(self.resolve_prog, "pass_rgba", 0)
+            has_light_dims = "light_u" in plan.domain.names or "light_v" in plan.domain.names
+            n_c = 3 if np.ndim(plan.aggregation[2]) == 2 else 1
+            total = np.zeros((plan.n_outputs, n_c), np.float64)
+            shadow_s = 0.0
+            loaded_t = None
+            ctx.finish()
+            t_loop = _time.perf_counter()
+            for i in range(plan.n_samples):
+                v, t = sched.values[i], sched.times[i]
+                fr = sched.frame(shot, t)
+                if loaded_t != t:
+                    scene.vbo_pos.write(fr.positions.tobytes())
+                    scene.vbo_nrm.write(fr.normals.tobytes())
+                    loaded_t = t
+                clip, eye = _sample_camera(fr, v, width, height, baseline)
+                t_sh = _time.perf_counter()
+                self._lights(fr.lights if lit else (), v, fr, has_light_dims, scene, targets)
+                shadow_s += _time.perf_counter() - t_sh
+                self.scene_prog["clip_from_world"].write(clip.T.astype("f4").tobytes())
+                self._set(self.scene_prog, "eye", tuple(float(c) for c in eye))
+                self._draw_pass(scene, targets, width, height)
+                self._accumulate(plan, i, targets, total)
+                ctx.finish()  # moderngl has no glFlush; llvmpipe would otherwise defer every pass
+            ctx.finish()
+            loop_s = _time.perf_counter() - t_loop
+            acc_rgb, acc_w = _read_accumulators(targets, width, height, n_c)
+        finally:
+            prev_fbo.use()
+            for r in reversed(res):
+                r.release()
+        images = ex.finalize(acc_rgb, acc_w, total, self.premultiplied)
+        if stats is not None:
+            n_s = plan.n_samples
+            stats.update({
+                "executor": self.name,
+                "steps": n_s,
+                "n_samples": n_s,
+                "seconds": _time.perf_counter() - t_start,
+                "prepare_seconds": prepare_s,
+                "ms_per_sample": 1e3 * loop_s / max(n_s, 1),
+                "shadow_ms_per_sample": 1e3 * shadow_s / max(n_s, 1),
+                "triangles": scene.n_vert // 3,
+                "shadow_size": self.shadow_size,
+                "distinct_times": len(set(sched.times)),
+            })
+        return {spec.name: images[o] for o, spec in enumerate(plan.outputs)}
 
-        # static geometry: colours / uvs per corner, draw ranges per mesh
+    def _upload_scene(self, snap, res: list) -> "_Scene":
+        """The root snapshot's triangles as vertex buffers (positions and normals rewritten per
+        time, colours and uvs once), the draw range and texture of every mesh."""
+        mgl, ctx = self._mgl, self.ctx
         colors, uvs, ranges, textures = [], [], [], []
         first = 0
         for m in snap.meshes:
@@ -289,7 +416,6 @@ class AccumRenderer:
             ranges.append((first, n))
             first += n
         n_vert = first
-        res = []  # GL objects of this render, released at the end
         vbo_pos = ctx.buffer(reserve=n_vert * 12, dynamic=True)
         vbo_nrm = ctx.buffer(reserve=n_vert * 12, dynamic=True)
         vbo_col = ctx.buffer(np.concatenate(colors).astype(np.float32).tobytes())
@@ -302,7 +428,6 @@ class AccumRenderer:
         shadow_vao = ctx.vertex_array(self.shadow_prog, [(vbo_pos, "3f", "in_position")])
         res += [scene_vao, shadow_vao]
         gl_tex = {}
-        wrap_code = {"repeat": 0, "clamp": 1, "mirror": 2, "black": 3}
         for tex in textures:
             if tex is not None and id(tex) not in gl_tex:
                 img = np.ascontiguousarray(tex.image[..., :3], np.float32)
@@ -310,8 +435,12 @@ class AccumRenderer:
                 t.filter = (mgl.NEAREST, mgl.NEAREST)
                 gl_tex[id(tex)] = t
                 res.append(t)
+        return _Scene(vbo_pos, vbo_nrm, scene_vao, shadow_vao, ranges, textures, gl_tex, n_vert)
 
-        # targets: the pass (RGBA32F + depth), per output rgb / weight accumulators
+    def _targets(self, plan, width: int, height: int, lights, res: list) -> "_Targets":
+        """The pass (RGBA32F + depth), per output RGB / weight accumulators, and the shadow atlas
+        (one tile per shadow view of ``lights``; none without a light that casts shadows)."""
+        mgl, ctx = self._mgl, self.ctx
         pass_tex = ctx.texture((width, height), 4, dtype="f4")
         pass_tex.filter = (mgl.NEAREST, mgl.NEAREST)
         pass_depth = ctx.depth_renderbuffer((width, height))
@@ -325,19 +454,14 @@ class AccumRenderer:
             fbo.clear(0.0, 0.0, 0.0, 0.0)
             acc.append((a_rgb, a_w, fbo))
             res += [a_rgb, a_w, fbo]
-        n_c = 3 if np.ndim(plan.aggregation[2]) == 2 else 1
-        total = np.zeros((plan.n_outputs, n_c), np.float64)
-
-        lit = shading == "lit"
-        n_lights_max = len(root.lights) if lit else 0
-        if n_lights_max > MAX_LIGHTS:
-            raise MinwarpError(f"accum: {n_lights_max} lights, at most {MAX_LIGHTS}")
+        if len(lights) > MAX_LIGHTS:
+            raise MinwarpError(f"accum: {len(lights)} lights, at most {MAX_LIGHTS}")
         size = self.shadow_size
         max_tex = int(ctx.info.get("GL_MAX_TEXTURE_SIZE", 8192))
         cols = max(1, min(MAX_VIEWS, max_tex // size))
         atlas = atlas_fbo = None
-        if lit and any(l.kind != "dome" for l in root.lights):
-            n_views_max = sum(6 if l.kind != "distant" else 1 for l in root.lights if l.kind != "dome")
+        if any(l.kind != "dome" for l in lights):
+            n_views_max = sum(6 if l.kind != "distant" else 1 for l in lights if l.kind != "dome")
             n_views_max = min(n_views_max, MAX_VIEWS)
             rows = -(-n_views_max // cols)
             atlas = ctx.texture((size * min(cols, n_views_max), size * rows), 1, dtype="f4")
@@ -345,158 +469,104 @@ class AccumRenderer:
             atlas_depth = ctx.depth_renderbuffer(atlas.size)
             atlas_fbo = ctx.framebuffer([atlas], atlas_depth)
             res += [atlas, atlas_depth, atlas_fbo]
-        self._set(self.scene_prog, "lit", int(lit))
-        self._set(self.scene_prog, "albedo_tex", 0)
-        self._set(self.scene_prog, "shadow_atlas", 1)
-        self._set(self.resolve_prog, "pass_rgba", 0)
-        has_light_dims = "light_u" in names or "light_v" in names
+        return _Targets(pass_tex, pass_fbo, acc, atlas, atlas_fbo, cols)
 
-        shadow_s = 0.0
-        loaded_t = None
-        ctx.finish()
-        t_loop = _time.perf_counter()
-        for i in range(n_s):
-            v = values[i]
-            t = times[i]
-            fr = frames.get(t)
-            if fr is None:
-                fr = _frame_of(shot.snapshot(t))
-            if loaded_t != t:
-                vbo_pos.write(fr.positions.tobytes())
-                vbo_nrm.write(fr.normals.tobytes())
-                loaded_t = t
-            cam = ThinLensCamera(fr.camera, width, height)
-            view = (0.5 * v["view_u"] * baseline, 0.5 * v["view_v"] * baseline)
-            cfw = fr.camera.camera_from_world
-            near, far = clipped_depth_range(depth_range(cfw, fr.lo, fr.hi), fr.camera.clipping_range)
-            clip = projection_matrix(cam, v["lens_u"], v["lens_v"], view, near, far) @ cfw
-            if cam.lens_radius <= 0.0 and not any(view):
-                eye_c = np.zeros(3)
-            else:
-                eye_c = cam.lens_point(v["lens_u"], v["lens_v"], view)
-            eye = fr.camera.world_from_camera[:3, :3] @ eye_c + fr.camera.world_from_camera[:3, 3]
-
-            # lights at this sample and their shadow maps
-            t_sh = _time.perf_counter()
-            lights = fr.lights if lit else ()
-            centre = 0.5 * (fr.lo + fr.hi)
-            radius = 0.5 * float(np.linalg.norm(fr.hi - fr.lo))
-            kinds, rad, pos, nrm, area, weight, vfirst, vcount = [], [], [], [], [], [], [], []
-            views = []
-            for light in lights:
-                kinds.append(_LIGHT_KIND[light.kind])
-                if light.kind == "dome":
-                    rad.append(lightlib.dome_irradiance(light) / np.pi)
-                    pos.append(np.zeros(3)), nrm.append(np.zeros(3)), area.append(1.0), weight.append(1.0)
-                    vfirst.append(0), vcount.append(0)
-                    continue
-                smp = lightlib.sample_light(light, v["light_u"], v["light_v"], centre)
-                rad.append(np.asarray(smp.radiance, np.float64))
-                p = smp.direction if smp.direction is not None else smp.position
-                pos.append(np.asarray(p, np.float64).reshape(-1, 3)[0])
-                nrm.append(np.zeros(3) if smp.normal is None else np.asarray(smp.normal, np.float64))
-                area.append(float(smp.area))
-                weight.append(float(np.atleast_1d(smp.weight)[0]) if has_light_dims else 1.0)
-                vs = shadow_views(smp, centre, radius, size)
-                if len(views) + len(vs) > MAX_VIEWS:
-                    raise MinwarpError(f"accum: more than {MAX_VIEWS} shadow views in one pass")
-                vfirst.append(len(views)), vcount.append(len(vs))
-                views.extend(vs)
-            if views:
-                atlas_fbo.use()
-                atlas_fbo.clear(red=3.0e38, depth=1.0)  # 'far' where nothing is drawn
-                ctx.enable(mgl.DEPTH_TEST)
-                tiles = []
-                for k, (vfw, cfv, _) in enumerate(views):
-                    x0, y0 = (k % cols) * size, (k // cols) * size
-                    tiles.append((x0, y0, size, 0.0))
-                    ctx.viewport = (x0, y0, size, size)
-                    ctx.scissor = (x0, y0, size, size)
-                    self.shadow_prog["view_from_world"].write(vfw.T.astype("f4").tobytes())
-                    self.shadow_prog["clip_from_view"].write(cfv.T.astype("f4").tobytes())
-                    shadow_vao.render(mgl.TRIANGLES, vertices=n_vert)
-                ctx.scissor = None
-                p = self.scene_prog
-                self._write_array(p, "shadow_view", np.stack([vw[0].T for vw in views]).reshape(len(views), 16))
-                self._write_array(p, "shadow_proj", np.stack([vw[1].T for vw in views]).reshape(len(views), 16))
-                self._write_array(p, "shadow_tile", np.asarray(tiles))
-                self._write_array(p, "shadow_texel", np.asarray([vw[2] for vw in views]))
-                ctx.finish()
-            shadow_s += _time.perf_counter() - t_sh
-            p = self.scene_prog
-            self._set(p, "n_lights", len(lights))
-            if lights:
-                self._write_array(p, "light_kind", np.asarray(kinds)[:, None], "i4")
-                self._write_array(p, "light_radiance", np.asarray(rad))
-                self._write_array(p, "light_pos", np.asarray(pos))
-                self._write_array(p, "light_normal", np.asarray(nrm))
-                self._write_array(p, "light_area", np.asarray(area)[:, None])
-                self._write_array(p, "light_weight", np.asarray(weight)[:, None])
-                self._write_array(p, "view_first", np.asarray(vfirst)[:, None], "i4")
-                self._write_array(p, "view_count", np.asarray(vcount)[:, None], "i4")
-            p["clip_from_world"].write(clip.T.astype("f4").tobytes())
-            self._set(p, "eye", tuple(float(c) for c in eye))
-
-            # the pass
-            pass_fbo.use()
-            ctx.viewport = (0, 0, width, height)
-            pass_fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+    def _lights(self, lights, v: dict, fr: "_Frame", has_light_dims: bool, scene: "_Scene",
+                targets: "_Targets") -> None:
+        """The lights at sample values ``v`` into the scene program's uniforms, after rendering
+        their shadow views into the atlas."""
+        mgl, ctx, size = self._mgl, self.ctx, self.shadow_size
+        centre = 0.5 * (fr.lo + fr.hi)
+        radius = 0.5 * float(np.linalg.norm(fr.hi - fr.lo))
+        kinds, rad, pos, nrm, area, weight, vfirst, vcount = [], [], [], [], [], [], [], []
+        views = []
+        for light in lights:
+            kinds.append(_LIGHT_KIND[light.kind])
+            if light.kind == "dome":
+                rad.append(lightlib.dome_irradiance(light) / np.pi)
+                pos.append(np.zeros(3)), nrm.append(np.zeros(3)), area.append(1.0), weight.append(1.0)
+                vfirst.append(0), vcount.append(0)
+                continue
+            smp = lightlib.sample_light(light, v["light_u"], v["light_v"], centre)
+            rad.append(np.asarray(smp.radiance, np.float64))
+            p = smp.direction if smp.direction is not None else smp.position
+            pos.append(np.asarray(p, np.float64).reshape(-1, 3)[0])
+            nrm.append(np.zeros(3) if smp.normal is None else np.asarray(smp.normal, np.float64))
+            area.append(float(smp.area))
+            weight.append(float(np.atleast_1d(smp.weight)[0]) if has_light_dims else 1.0)
+            vs = shadow_views(smp, centre, radius, size)
+            if len(views) + len(vs) > MAX_VIEWS:
+                raise MinwarpError(f"accum: more than {MAX_VIEWS} shadow views in one pass")
+            vfirst.append(len(views)), vcount.append(len(vs))
+            views.extend(vs)
+        p = self.scene_prog
+        if views:
+            targets.atlas_fbo.use()
+            targets.atlas_fbo.clear(red=3.0e38, depth=1.0)  # 'far' where nothing is drawn
             ctx.enable(mgl.DEPTH_TEST)
-            if atlas is not None:
-                atlas.use(1)
-            for (first, n), tex in zip(ranges, textures):
-                self._set(p, "use_texture", int(tex is not None))
-                if tex is not None:
-                    gl_tex[id(tex)].use(0)
-                    self._set(p, "wrap_mode", (wrap_code.get(tex.wrap_s, 0), wrap_code.get(tex.wrap_t, 0)))
-                    self._set(p, "tex_scale", tuple(float(c) for c in np.asarray(tex.scale)[:3]))
-                    self._set(p, "tex_bias", tuple(float(c) for c in np.asarray(tex.bias)[:3]))
-                scene_vao.render(mgl.TRIANGLES, vertices=n, first=first)
-            ctx.disable(mgl.DEPTH_TEST)
+            tiles = []
+            for k, (vfw, cfv, _) in enumerate(views):
+                x0, y0 = (k % targets.cols) * size, (k // targets.cols) * size
+                tiles.append((x0, y0, size, 0.0))
+                ctx.viewport = (x0, y0, size, size)
+                ctx.scissor = (x0, y0, size, size)
+                self.shadow_prog["view_from_world"].write(vfw.T.astype("f4").tobytes())
+                self.shadow_prog["clip_from_view"].write(cfv.T.astype("f4").tobytes())
+                scene.shadow_vao.render(mgl.TRIANGLES, vertices=scene.n_vert)
+            ctx.scissor = None
+            self._write_array(p, "shadow_view", np.stack([vw[0].T for vw in views]).reshape(len(views), 16))
+            self._write_array(p, "shadow_proj", np.stack([vw[1].T for vw in views]).reshape(len(views), 16))
+            self._write_array(p, "shadow_tile", np.asarray(tiles))
+            self._write_array(p, "shadow_texel", np.asarray([vw[2] for vw in views]))
+            ctx.finish()
+        self._set(p, "n_lights", len(lights))
+        if lights:
+            self._write_array(p, "light_kind", np.asarray(kinds)[:, None], "i4")
+            self._write_array(p, "light_radiance", np.asarray(rad))
+            self._write_array(p, "light_pos", np.asarray(pos))
+            self._write_array(p, "light_normal", np.asarray(nrm))
+            self._write_array(p, "light_area", np.asarray(area)[:, None])
+            self._write_array(p, "light_weight", np.asarray(weight)[:, None])
+            self._write_array(p, "view_first", np.asarray(vfirst)[:, None], "i4")
+            self._write_array(p, "view_count", np.asarray(vcount)[:, None], "i4")
 
-            # accumulate with the aggregation row
-            outs, vals = ex.aggregation_row(plan, i)
-            if outs.size:
-                ctx.enable(mgl.BLEND)
-                ctx.blend_func = mgl.ONE, mgl.ONE
-                ctx.blend_equation = mgl.FUNC_ADD
-                pass_tex.use(0)
-                for o, a in zip(outs, vals):
-                    acc[o][2].use()
-                    w3 = np.broadcast_to(a, 3) if a.size == 1 else a
-                    self.resolve_prog["weight"].value = tuple(float(c) for c in w3)
-                    self.resolve_vao.render(mgl.TRIANGLES, vertices=3)
-                ctx.disable(mgl.BLEND)
-                np.add.at(total, outs, vals)
-            ctx.finish()  # moderngl has no glFlush; llvmpipe would otherwise defer every pass
-        ctx.finish()
-        loop_s = _time.perf_counter() - t_loop
+    def _draw_pass(self, scene: "_Scene", targets: "_Targets", width: int, height: int) -> None:
+        """The scene at the current uniforms into the pass target, mesh by mesh (its texture)."""
+        mgl, ctx, p = self._mgl, self.ctx, self.scene_prog
+        targets.pass_fbo.use()
+        ctx.viewport = (0, 0, width, height)
+        targets.pass_fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        ctx.enable(mgl.DEPTH_TEST)
+        if targets.atlas is not None:
+            targets.atlas.use(1)
+        for (first, n), tex in zip(scene.ranges, scene.textures):
+            self._set(p, "use_texture", int(tex is not None))
+            if tex is not None:
+                scene.gl_tex[id(tex)].use(0)
+                self._set(p, "wrap_mode", (_WRAP_CODE.get(tex.wrap_s, 0), _WRAP_CODE.get(tex.wrap_t, 0)))
+                self._set(p, "tex_scale", tuple(float(c) for c in np.asarray(tex.scale)[:3]))
+                self._set(p, "tex_bias", tuple(float(c) for c in np.asarray(tex.bias)[:3]))
+            scene.scene_vao.render(mgl.TRIANGLES, vertices=n, first=first)
+        ctx.disable(mgl.DEPTH_TEST)
 
-        acc_rgb = np.zeros((plan.n_outputs, height, width, 3), np.float64)
-        acc_w = np.zeros((plan.n_outputs, height, width, n_c), np.float64)
-        for o, (a_rgb, a_w, _) in enumerate(acc):
-            rgb = np.frombuffer(a_rgb.read(), np.float32).reshape(height, width, 4)[::-1]
-            w = np.frombuffer(a_w.read(), np.float32).reshape(height, width, 4)[::-1]
-            acc_rgb[o] = rgb[..., :3]
-            acc_w[o] = w[..., :n_c]
-        prev_fbo.use()
-        for r in reversed(res):
-            r.release()
-        images = ex.finalize(acc_rgb, acc_w, total, self.premultiplied)
-        if stats is not None:
-            stats.update({
-                "executor": self.name,
-                "steps": n_s,
-                "n_samples": n_s,
-                "seconds": _time.perf_counter() - t_start,
-                "prepare_seconds": prepare_s,
-                "ms_per_sample": 1e3 * loop_s / max(n_s, 1),
-                "shadow_ms_per_sample": 1e3 * shadow_s / max(n_s, 1),
-                "triangles": n_vert // 3,
-                "shadow_size": size,
-                "distinct_times": len(set(times)),
-            })
-        return {spec.name: images[o] for o, spec in enumerate(plan.outputs)}
+    def _accumulate(self, plan, i: int, targets: "_Targets", total: np.ndarray) -> None:
+        """The pass added to every output's accumulators with sample i's aggregation row (additive
+        blending); ``total`` (outputs, channels) float64 collects the weights."""
+        mgl, ctx = self._mgl, self.ctx
+        outs, vals = ex.aggregation_row(plan, i)
+        if not outs.size:
+            return
+        ctx.enable(mgl.BLEND)
+        ctx.blend_func = mgl.ONE, mgl.ONE
+        ctx.blend_equation = mgl.FUNC_ADD
+        targets.pass_tex.use(0)
+        for o, a in zip(outs, vals):
+            targets.acc[o][2].use()
+            w3 = np.broadcast_to(a, 3) if a.size == 1 else a
+            self.resolve_prog["weight"].value = tuple(float(c) for c in w3)
+            self.resolve_vao.render(mgl.TRIANGLES, vertices=3)
+        ctx.disable(mgl.BLEND)
+        np.add.at(total, outs, vals)
 
     def release(self) -> None:
         for obj in (self.resolve_vao, self.scene_prog, self.shadow_prog, self.resolve_prog):
