@@ -16,11 +16,13 @@ import numpy as np
 
 from flowschema.ldi import Ldi
 from planner.camera import ThinLensCamera
+from planner.external_root import PlacedRoot, match_front
 from planner.gi import GI_STREAM, GiSettings, texel_indirect
 from planner.progress import Progress
 from planner.ldi_aa import cluster_surfaces
 from planner.raytrace import Hits, RayScene
 from planner.shading import albedo_at, shade, shaded_lights
+from usd_plugin.errors import MinwarpError
 from usd_plugin.snapshot import SceneSnapshot
 
 #: cosine-weighted rays per pixel for a dome light's visibility (ambient occlusion) in the LDI
@@ -41,6 +43,7 @@ def render_ldi(
     log=None,
     spp: int = 1,
     gi: GiSettings | None = None,
+    root: PlacedRoot | None = None,
 ) -> Ldi:
     """The root LDI of ``snapshot`` at ``width x height`` with up to ``max_layers`` layers.
 
@@ -53,11 +56,17 @@ def render_ldi(
     box-filtered shading (:mod:`planner.ldi_aa`).
     ``shading="gi"`` adds the indirect radiance of ``gi`` (default :class:`planner.gi.GiSettings`)
     to the colour (:mod:`planner.gi`), for every sub-pixel ray.
+    ``root``: a beauty from another renderer on this LDI's grid (:mod:`planner.external_root`):
+    front texels whose depth matches it take its colour and are not shaded (no light channels);
+    the others, and every back layer, are shaded as ``shading`` says. ``extra["root"]`` records
+    what matched (:class:`planner.external_root.RootReport`). Needs ``spp == 1``.
     """
     if max_layers < 1:
         raise ValueError("max_layers must be >= 1")
     if spp < 1:
         raise ValueError("spp must be >= 1")
+    if root is not None and spp != 1:
+        raise MinwarpError(f"--root {root.root.path}: needs --ldi-spp 1 (the beauty has one colour per pixel)")
     cam = ThinLensCamera(snapshot.camera, width, height)
     rs = ray_scene or RayScene(snapshot)
     lights = shaded_lights(snapshot) if shading in ("lit", "gi") else ()
@@ -73,10 +82,15 @@ def render_ldi(
         progress = Progress("LDI shading", sum(int(np.count_nonzero(h.hit)) for h in layers), log, unit="texels")
         for k, hits in enumerate(layers):
             idx = np.nonzero(hits.hit)[0]
-            values = _texels(ctx, _subset(hits, idx), origins[idx], dirs[idx])
+            if k == 0 and root is not None:
+                values, report = _front_from_root(ctx, root, _subset(hits, idx), idx, origins[idx], dirs[idx])
+            else:
+                values = _texels(ctx, _subset(hits, idx), origins[idx], dirs[idx])
             values["alpha"] = np.ones(idx.size)
             _store(out, k, idx, values)
             progress.update(progress.done + idx.size)
+        if root is not None and not layers:  # the stage shows nothing: every surface of the beauty mismatches
+            report = match_front(root, np.zeros(0, np.int64), np.zeros(0), width * height)[1]
         progress.close()
     else:
         out = _render_aa(ctx, cam, width, height, max_layers, spp, seed, log)
@@ -91,18 +105,45 @@ def render_ldi(
         shading=shading,
         scene_path=str(scene_path),
         extra={"max_layers": int(max_layers), "ldi_spp": int(spp),
-               **({"gi_bounces": gi.bounces, "gi_spp": gi.spp} if gi else {})},
+               **({"gi_bounces": gi.bounces, "gi_spp": gi.spp} if gi else {}),
+               **({"root": report.as_extra()} if root is not None else {})},
     )
+
+
+def _geometry(ctx, hits: Hits, origins: np.ndarray, dirs: np.ndarray) -> dict[str, np.ndarray]:
+    """The unshaded LDI channels of n hits: depth, position, normal, albedo, ids, barycentrics."""
+    snapshot, rs, object_ids = ctx[0], ctx[1], ctx[3]
+    position, normal = rs.surface(hits, origins, dirs)
+    albedo = albedo_at(snapshot, hits)
+    camera_pos = (position - snapshot.camera.world_from_camera[:3, 3]) @ snapshot.camera.world_from_camera[:3, :3]
+    return {"depth": -camera_pos[:, 2], "position": position, "normal": normal, "albedo": albedo,
+            "object_id": object_ids[hits.item], "prim_id": hits.prim, "bary": hits.bary}
+
+
+def _front_from_root(ctx, root: PlacedRoot, hits: Hits, idx: np.ndarray, origins, dirs):
+    """The front layer's texels at LDI pixels ``idx`` with an external root: matched ones take the
+    beauty's colour unshaded (zero light channels), the rest are shaded (:func:`_texels`)."""
+    geometry = _geometry(ctx, hits, origins, dirs)
+    ok, report = match_front(root, idx, geometry["depth"], root.depth.size)
+    values = {name: np.zeros((idx.size,) + v.shape[1:], v.dtype) for name, v in geometry.items()}
+    n_l = len(ctx[2])
+    values.update(color=np.zeros((idx.size, 3)), irradiance=np.zeros((idx.size, n_l, 3)),
+                  visibility=np.zeros((idx.size, n_l)))
+    for name, v in geometry.items():
+        values[name][ok] = v[ok]
+    values["color"][ok] = root.color.reshape(-1, 3)[idx[ok]]
+    rest = np.nonzero(~ok)[0]
+    if rest.size:
+        for name, v in _texels(ctx, _subset(hits, rest), origins[rest], dirs[rest]).items():
+            values[name][rest] = v
+    return values, report
 
 
 def _texels(ctx, hits: Hits, origins: np.ndarray, dirs: np.ndarray) -> dict[str, np.ndarray]:
     """The LDI channels of n hits (rays ``origins`` / ``dirs`` (n, 3) float64): geometry and shading."""
     snapshot, rs, lights, object_ids, rng, dome_samples, gi, gi_rng = ctx
-    position, normal = rs.surface(hits, origins, dirs)
-    albedo = albedo_at(snapshot, hits)
-    camera_pos = (position - snapshot.camera.world_from_camera[:3, 3]) @ snapshot.camera.world_from_camera[:3, :3]
-    values = {"depth": -camera_pos[:, 2], "position": position, "normal": normal, "albedo": albedo,
-              "object_id": object_ids[hits.item], "prim_id": hits.prim, "bary": hits.bary}
+    values = _geometry(ctx, hits, origins, dirs)
+    position, normal, albedo = values["position"], values["normal"], values["albedo"]
     if lights:
         n = hits.t.shape[0]
         xi = _stratified_xi(rng, n, dome_samples) if any(l.kind == "dome" for l in lights) else None

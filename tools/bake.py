@@ -65,6 +65,7 @@ class BakeSettings:
     gi: object = None  # planner.gi.GiSettings of --shading gi (None: its defaults)
     tolerance: float = 0.0
     ldi_spp: int = 1  # sub-pixel rays per LDI pixel (planner.ldi_aa); the CLI's default is tools.cli.DEFAULT_LDI_SPP
+    root: str | None = None  # --root BEAUTY.exr: the front layer's colour from another renderer (planner.external_root)
     extra: dict = field(default_factory=dict)
 
 
@@ -72,6 +73,7 @@ def build_flow(scene_path, settings: BakeSettings, views: str = "none", log=prin
     """Scene → (shot, effects, domain, LDI, flow model, seconds per stage: load, shading, flow)."""
     from planner.domain import build_domain
     from planner.effects import resolve_effects
+    from planner.external_root import RootReport, effects_for_root, place_root, read_root
     from planner.flow.compose import FlowContext
     from planner.flow.shadow import shadow_layers_needed
     from planner.flowmodel import build_flow_model, check_pilots
@@ -86,10 +88,16 @@ def build_flow(scene_path, settings: BakeSettings, views: str = "none", log=prin
         raise MinwarpError(f"--baseline {s.baseline}: must be a finite number > 0 scene units")
     seconds: dict[str, float] = {}
     t = time.perf_counter()
+    beauty = read_root(s.root) if s.root else None  # a bad file fails before the stage is loaded
+    if beauty is not None and s.ldi_spp != 1:
+        raise MinwarpError(f"--root {s.root}: needs --ldi-spp 1 (the beauty has one colour per pixel)")
     shot = Shot.open(scene_path, s.camera, s.frame, s.fstop, s.focus_distance)
     for w in shot.scene.warnings:
         log(f"minwarp: warning: {w}")
     effects = resolve_effects(shot, shot.camera, shot.frame, s.effects, s.shading)
+    if beauty is not None and effects.shadows:
+        effects = effects_for_root(effects, s.effects)
+        log(f"minwarp: shadows off: {effects.skipped[-1][1]}")
     domain = build_domain(effects, views)
     for name, reason in domain.skipped:
         log(f"minwarp: {name} skipped: {reason}")
@@ -102,9 +110,13 @@ def build_flow(scene_path, settings: BakeSettings, views: str = "none", log=prin
     log(guard.message())
     seconds["guard"], t = time.perf_counter() - t, time.perf_counter()
     ctx = dataclasses.replace(ctx, shot=shot.guarded(width, height, guard.pixels))
-    ldi = render_ldi(guard.widen(snap), *guard.extended, s.layers, s.shading, shot.frame, str(scene_path),
-                     seed=s.seed, ray_scene=guard.ray_scene, log=log, gi=s.gi, spp=s.ldi_spp)
+    root_snap = guard.widen(snap)
+    placed = None if beauty is None else place_root(beauty, root_snap.camera, width, height, guard.pixels)
+    ldi = render_ldi(root_snap, *guard.extended, s.layers, s.shading, shot.frame, str(scene_path),
+                     seed=s.seed, ray_scene=guard.ray_scene, log=log, gi=s.gi, spp=s.ldi_spp, root=placed)
     ldi.extra["guard_band"] = guard.pixels
+    if placed is not None:
+        log(RootReport(**ldi.extra["root"]).message())
     seconds["shading"], t = time.perf_counter() - t, time.perf_counter()
     shadows = shadow_layers_needed(ldi, domain) if effects.shadows else []
     model = build_flow_model(ldi, domain, ctx, s.pilots, shadow_layers=shadows, log=log, precision=s.precision).model

@@ -178,15 +178,25 @@ def cmd_ldi(args) -> int:
     out = _output_path(args.output, (".exr",))
     width, height = args.res
     _check_memory(args.res, args.layers)
+    beauty = _root_image(args)  # a bad --root fails before the stage is loaded
     t0 = time.perf_counter()
     shot = Shot.open(args.scene, args.camera, args.frame)
     _print_warnings(shot.scene.warnings)
     effects = resolve_effects(shot, shot.camera, shot.frame, "none", args.shading)
     snap = shot.snapshot(effects.root_time)
     t1 = time.perf_counter()
+    root = None
+    if beauty is not None:
+        from planner.external_root import place_root
+
+        root = place_root(beauty, snap.camera, width, height)
     ldi = render_ldi(snap, width, height, args.layers, args.shading, shot.frame, str(args.scene), seed=args.seed,
-                     gi=_gi_settings(args), spp=args.ldi_spp)
+                     gi=_gi_settings(args), spp=args.ldi_spp, root=root)
     t2 = time.perf_counter()
+    if root is not None:
+        from planner.external_root import RootReport
+
+        _err(f"minwarp: {RootReport(**ldi.extra['root']).message()}")
     ldi.write_exr(out)
     t3 = time.perf_counter()
     rays = width * height * ldi.layer_count
@@ -196,6 +206,17 @@ def cmd_ldi(args) -> int:
         f"({rays / max(t2 - t1, 1e-9) / 1e6:.2f} M layer-rays/s), write {t3 - t2:.2f} s"
     )
     return 0
+
+
+def _root_image(args):
+    """``--root`` of ``minwarp ldi`` read and checked (:func:`planner.external_root.read_root`), or None."""
+    if args.root is None:
+        return None
+    from planner.external_root import read_root
+
+    if args.ldi_spp != 1:
+        raise MinwarpError(f"--root {args.root}: needs --ldi-spp 1 (the beauty has one colour per pixel)")
+    return read_root(args.root)
 
 
 def cmd_reference(args) -> int:
@@ -291,7 +312,7 @@ def cmd_flow(args) -> int:
         camera=args.camera, frame=args.frame, res=args.res, effects=args.effects, pilots=args.pilots,
         layers=args.layers, fstop=args.fstop, focus_distance=args.focus_distance, shading=args.shading,
         seed=args.seed, baseline=args.baseline, precision=args.precision, gi=_gi_settings(args),
-        ldi_spp=args.ldi_spp,
+        ldi_spp=args.ldi_spp, root=args.root,
     )
     _, _, domain, ldi, model, seconds = build_flow(args.scene, settings, args.views, log=_err)
     t = time.perf_counter()
@@ -350,7 +371,7 @@ def _bake_settings(args):
         max_samples=args.max_samples, raise_p=args.raise_p, baseline=args.baseline, precision=args.precision,
         gi=_gi_settings(args),
         tolerance=args.tolerance,
-        ldi_spp=args.ldi_spp,
+        ldi_spp=args.ldi_spp, root=getattr(args, "root", None),
     )
 
 
@@ -673,6 +694,7 @@ def _parser() -> argparse.ArgumentParser:
     _shot_args(ldi)
     ldi.add_argument("--layers", type=_positive_int, default=4, help="most LDI layers (default 4)")
     _ldi_spp_arg(ldi)
+    _root_arg(ldi)
     _farm_args(ldi)
     ldi.set_defaults(func=cmd_ldi, verb="ldi")
 
@@ -702,6 +724,7 @@ def _parser() -> argparse.ArgumentParser:
     flow.add_argument("--layers", type=_positive_int, default=4,
                       help="most LDI layers: an upper bound, the layers the shot needs are kept (default 4)")
     _ldi_spp_arg(flow)
+    _root_arg(flow)
     flow.add_argument("--pilots", type=int, default=12, help="pilot samples K besides s = 0, 1 to 256 (default 12)")
     flow.add_argument("--views", choices=("none", "stereo", "lightfield"), default="none",
                       help="view dimensions for stereo / light-field outputs (default none)")
@@ -730,6 +753,7 @@ def _parser() -> argparse.ArgumentParser:
     bake = sub.add_parser("bake", help="LDI + flow model + plan in one go (.usdc)")
     _shot_args(bake)
     _bake_args(bake)
+    _root_arg(bake)
     _farm_args(bake)
     bake.set_defaults(func=cmd_bake, verb="bake")
 
@@ -746,6 +770,7 @@ def _parser() -> argparse.ArgumentParser:
     render = sub.add_parser("render", help="bake + replay: the main job")
     _shot_args(render)
     _bake_args(render)
+    _root_arg(render)
     _replay_args(render)
     _farm_args(render)
     render.set_defaults(func=cmd_render, verb="render")
@@ -907,6 +932,15 @@ def _ldi_spp_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ldi-spp", type=_positive_int, default=DEFAULT_LDI_SPP, metavar="N",
                    help=f"jittered sub-pixel rays per LDI pixel: anti-aliased coverage and box-filtered shading; "
                         f"1 = one ray per pixel (default {DEFAULT_LDI_SPP})")
+
+
+def _root_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--root", type=Path, default=None, metavar="BEAUTY.exr",
+                   help="the front layer's colour from another renderer (planner.external_root): RGBA beauty of the "
+                        "shot's camera at pinhole and the root time, with Z (depth along the view axis, OpenEXR / "
+                        "RenderMan) or depth (distance along the ray, Mitsuba's aov); colour in the file's colour "
+                        "space (untagged: scene-linear Rec.709); overscan fills the guard band; soft shadows come "
+                        "as rendered (no light dimensions)")
 
 
 def _bake_args(p: argparse.ArgumentParser) -> None:
