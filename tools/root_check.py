@@ -55,9 +55,17 @@ def write_beauty(path, rgba: np.ndarray, depth: np.ndarray, channel: str = "Z", 
 def mitsuba_root(snapshot, width: int, height: int, spp: int, mode: str = "gi", seed: int = 0,
                  overscan: int = 0, bounces: int = 3) -> tuple[np.ndarray, np.ndarray, float]:
     """Mitsuba's pinhole beauty and ``aov`` depth of ``snapshot`` on a ``width x height`` frame
-    widened by ``overscan`` pixels a side: ((h, w, 4) premultiplied RGBA, (h, w) distance along
-    the ray (0 where nothing was hit; averaged over the pixel's samples), seconds)."""
-    from planner.camera import widen_camera
+    widened by ``overscan`` pixels a side: ((h, w, 4) premultiplied RGBA, (h, w) distance from the
+    pinhole along the ray (0 where nothing was hit), seconds).
+
+    Two things of Mitsuba 3.9's depth AOV are undone here, as an exporter from it would: its
+    rays start on the near clipping plane and ``t`` is measured from there (measured: 149.00 for
+    a wall 150 units away behind a near clip of 1), so ``near / cos theta`` is added back (theta
+    the pixel centre ray's angle to the view axis); and the film averages the depth of all of a
+    pixel's samples, misses counting 0, so it is divided by the coverage (alpha) to give the mean
+    depth of the samples that hit.
+    """
+    from planner.camera import ThinLensCamera, widen_camera
     from tools.mitsuba import mitsuba, scene_dict
 
     mi = mitsuba()
@@ -68,7 +76,13 @@ def mitsuba_root(snapshot, width: int, height: int, spp: int, mode: str = "gi", 
     scene["integrator"] = {"type": "aov", "aovs": "depth:depth", "beauty": scene["integrator"]}
     t = time.perf_counter()
     out = np.asarray(mi.render(mi.load_dict(scene), seed=seed, spp=spp), np.float32)
-    return np.ascontiguousarray(out[..., :4]), out[..., 4].astype(np.float64), time.perf_counter() - t
+    seconds = time.perf_counter() - t
+    alpha, distance = out[..., 3].astype(np.float64), out[..., 4].astype(np.float64)
+    _, d = ThinLensCamera(cam, w, h).camera_rays(*ThinLensCamera(cam, w, h).pixel_centres())
+    near = cam.clipping_range[0] / -d[:, 2].reshape(h, w)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        distance = np.where(alpha > 0.0, distance / alpha + near, 0.0)
+    return np.ascontiguousarray(out[..., :4]), distance, seconds
 
 
 def gained(theirs: np.ndarray, ours: np.ndarray) -> tuple[np.ndarray, float]:
