@@ -127,8 +127,9 @@ def _front_from_root(ctx, root: PlacedRoot, hits: Hits, idx: np.ndarray, origins
     ok, report = match_front(root, idx, geometry["depth"], root.depth.size)
     values = {name: np.zeros((idx.size,) + v.shape[1:], v.dtype) for name, v in geometry.items()}
     n_l = len(ctx[2])
-    values.update(color=np.zeros((idx.size, 3)), irradiance=np.zeros((idx.size, n_l, 3)),
-                  visibility=np.zeros((idx.size, n_l)))
+    values["color"] = np.zeros((idx.size, 3))
+    if n_l:
+        values.update(irradiance=np.zeros((idx.size, n_l, 3)), visibility=np.zeros((idx.size, n_l)))
     for name, v in geometry.items():
         values[name][ok] = v[ok]
     values["color"][ok] = root.color.reshape(-1, 3)[idx[ok]]

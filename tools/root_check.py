@@ -53,7 +53,7 @@ def write_beauty(path, rgba: np.ndarray, depth: np.ndarray, channel: str = "Z", 
 
 
 def mitsuba_root(snapshot, width: int, height: int, spp: int, mode: str = "gi", seed: int = 0,
-                 overscan: int = 0, bounces: int = 3) -> tuple[np.ndarray, np.ndarray, float]:
+                 overscan: int = 0, bounces: int = 3, depth_spp: int = 16) -> tuple[np.ndarray, np.ndarray, float]:
     """Mitsuba's pinhole beauty and ``aov`` depth of ``snapshot`` on a ``width x height`` frame
     widened by ``overscan`` pixels a side: ((h, w, 4) premultiplied RGBA, (h, w) distance from the
     pinhole along the ray (0 where nothing was hit), seconds).
@@ -63,7 +63,9 @@ def mitsuba_root(snapshot, width: int, height: int, spp: int, mode: str = "gi", 
     a wall 150 units away behind a near clip of 1), so ``near / cos theta`` is added back (theta
     the pixel centre ray's angle to the view axis); and the film averages the depth of all of a
     pixel's samples, misses counting 0, so it is divided by the coverage (alpha) to give the mean
-    depth of the samples that hit.
+    depth of the samples that hit. The beauty is the ``path`` integrator's at ``spp``; the depth
+    (with its coverage) a second render of the ``aov`` integrator at ``depth_spp`` (measured here:
+    wrapping ``path`` in ``aov`` costs ~10x per sample in the scalar variant).
     """
     from planner.camera import ThinLensCamera, widen_camera
     from tools.mitsuba import mitsuba, scene_dict
@@ -72,17 +74,20 @@ def mitsuba_root(snapshot, width: int, height: int, spp: int, mode: str = "gi", 
     cam = widen_camera(dataclasses.replace(snapshot.camera, f_stop=0.0), width, height, overscan)
     snap = dataclasses.replace(snapshot, camera=cam)
     w, h = width + 2 * overscan, height + 2 * overscan
-    scene = scene_dict(snap, w, h, spp, mode, bounces=bounces)
-    scene["integrator"] = {"type": "aov", "aovs": "depth:depth", "beauty": scene["integrator"]}
     t = time.perf_counter()
-    out = np.asarray(mi.render(mi.load_dict(scene), seed=seed, spp=spp), np.float32)
+    beauty = mi.load_dict(scene_dict(snap, w, h, spp, mode, bounces=bounces))
+    rgba = np.asarray(mi.render(beauty, seed=seed, spp=spp), np.float32)[..., :4]
+    scene = scene_dict(snap, w, h, depth_spp, "lit")  # lit: alpha is the coverage (emitters hidden;
+    # with max_depth 1 Mitsuba reports alpha 0 everywhere)
+    scene["integrator"] = {"type": "aov", "aovs": "depth:depth", "coverage": scene["integrator"]}
+    out = np.asarray(mi.render(mi.load_dict(scene), seed=seed, spp=depth_spp), np.float32)
     seconds = time.perf_counter() - t
     alpha, distance = out[..., 3].astype(np.float64), out[..., 4].astype(np.float64)
     _, d = ThinLensCamera(cam, w, h).camera_rays(*ThinLensCamera(cam, w, h).pixel_centres())
     near = cam.clipping_range[0] / -d[:, 2].reshape(h, w)
     with np.errstate(invalid="ignore", divide="ignore"):
         distance = np.where(alpha > 0.0, distance / alpha + near, 0.0)
-    return np.ascontiguousarray(out[..., :4]), distance, seconds
+    return np.ascontiguousarray(rgba), distance, seconds
 
 
 def gained(theirs: np.ndarray, ours: np.ndarray) -> tuple[np.ndarray, float]:

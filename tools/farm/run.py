@@ -1,8 +1,8 @@
 """One command over a range of frames (``--frames``), as a farm task runs it.
 
 Each frame runs the verb with ``--frame F`` and its paths numbered (:mod:`flowschema.frames`):
-the verb's output (``-o``; the image writers number their own files, :mod:`gpu.outputs`) and, for
-``replay``, the plan it reads (``plan.####.usdc``). Every frame is written atomically
+the verb's output (``-o``; the image writers number their own files, :mod:`gpu.outputs`), for
+``replay`` the plan it reads (``plan.####.usdc``) and a ``--root`` beauty with a frame token. Every frame is written atomically
 (:mod:`flowschema.atomic`), so a killed task loses at most the frame in flight, and a rerun with
 ``--skip-existing`` finishes the range: a frame is skipped when its files exist (one atomic commit
 writes all of a frame's files, so one of them stands for all).
@@ -35,6 +35,8 @@ def frame_args(args, frame: int):
         a.output = framelib.frame_path(args.output, frame)
     if args.verb == "replay":
         a.plan = framelib.frame_path(args.plan, frame)
+    if getattr(args, "root", None) is not None and framelib.has_frame_token(args.root):
+        a.root = framelib.frame_path(args.root, frame)  # --root beauty.####.exr: the frame's own beauty
     return a
 
 
