@@ -47,7 +47,11 @@ turns ``shadows`` off (``--effects auto``) or refuses it (``--effects shadows``)
 come as the other renderer rendered them. Matched texels carry no light channels (irradiance
 and visibility 0): nothing of minwarp's shading is added to them.
 
-Deep OpenEXR (several samples per pixel) is refused with one line: not read yet.
+A deep OpenEXR (OpenImageIO reads its samples) is several layers: each pixel's samples, sorted
+by depth, are surfaces with their own premultiplied colour and alpha and an exact depth (not an
+average), and a texel of any LDI layer takes the colour ``RGB / A`` of the sample its depth
+matches. So a silhouette pixel's foreground and background both come from the beauty, and a
+transparent surface's back layers too; the checks above count the front layer only.
 Precision: pixels are read as float32; depths and the conversion are float64.
 """
 
@@ -87,8 +91,9 @@ REC709_CHROMATICITIES = (0.64, 0.33, 0.30, 0.60, 0.15, 0.06, 0.3127, 0.3290)
 class RootImage:
     """The beauty as the file holds it (display-window pixel coordinates).
 
-    ``rgb``: (h, w, 3) float32 premultiplied, scene-linear Rec.709 (converted); ``alpha``: (h, w)
-    float32; ``depth``: (h, w) float64 as stored (scene units), NaN where no surface;
+    ``rgb``: (h, w, S, 3) float32 premultiplied, scene-linear Rec.709 (converted); ``alpha``: (h, w, S)
+    float32; ``depth``: (h, w, S) float64 as stored (scene units), NaN where no surface; S = 1 for
+    a flat image, the most samples of a pixel for a deep one (sorted by depth, padded with NaN);
     ``depth_kind``: ``"view"`` (``Z``) or ``"ray"`` (distance along the ray); ``channel``: the depth
     channel's name; ``origin``: the data window's (x, y) relative to the display window's, pixels;
     ``display``: the display window's (width, height); ``world_to_camera``: (4, 4) float64 row-vector
@@ -105,6 +110,7 @@ class RootImage:
     display: tuple[int, int]
     world_to_camera: np.ndarray | None = None
     color_space: str = "lin_rec709_scene (untagged)"
+    deep: bool = False
 
     @property
     def size(self) -> tuple[int, int]:
@@ -124,14 +130,14 @@ def read_root(path) -> RootImage:
         raise MinwarpError(f"--root {path}: not a readable image ({_one_line(oiio.geterror())})")
     try:
         spec = inp.spec()
-        if spec.deep:
-            raise MinwarpError(f"--root {path}: a deep image: not read yet; flatten it (oiiotool {path.name} "
-                               f"--flatten) or write a flat beauty with a Z channel")
         names = tuple(spec.channelnames)
-        pixels = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
-        if pixels is None:
-            raise MinwarpError(f"--root {path}: cannot read its pixels ({_one_line(inp.geterror())})")
-        pixels = np.asarray(pixels, np.float32).reshape(spec.height, spec.width, spec.nchannels)
+        if spec.deep:
+            pixels = _read_deep(inp, spec, path)
+        else:
+            pixels = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
+            if pixels is None:
+                raise MinwarpError(f"--root {path}: cannot read its pixels ({_one_line(inp.geterror())})")
+            pixels = np.asarray(pixels, np.float32).reshape(spec.height, spec.width, 1, spec.nchannels)
         attrs = {a.name: a.value for a in spec.extra_attribs}
         origin = (spec.x - spec.full_x, spec.y - spec.full_y)
         display = (spec.full_width, spec.full_height)
@@ -147,18 +153,41 @@ def read_root(path) -> RootImage:
                            f"(distance along the ray; it has {', '.join(names)})")
     channel, kind = (view[0], "view") if view else (ray[0], "ray")
     rgb = pixels[..., [names.index(c) for c in "RGB"]]
-    alpha = pixels[..., names.index("A")] if "A" in names else np.ones(pixels.shape[:2], np.float32)
+    alpha = pixels[..., names.index("A")] if "A" in names else np.ones(pixels.shape[:3], np.float32)
     depth = pixels[..., names.index(channel)].astype(np.float64)
     if not np.all(np.isfinite(rgb)) or not np.all(np.isfinite(alpha)):
         raise MinwarpError(f"--root {path}: R, G, B or A holds NaN or infinite values")
     with np.errstate(invalid="ignore"):
         empty = ~np.isfinite(depth) | (depth <= 0.0) | (depth >= NO_DEPTH) | (alpha <= 0.0)
     depth = np.where(empty, np.nan, depth)
-    rgb, space = _to_scene_linear(path, rgb, attrs)
+    h, w, n = depth.shape
+    rgb, space = _to_scene_linear(path, rgb.reshape(h, w * n, 3), attrs)
     w2c = attrs.get("worldToCamera")
     w2c = None if w2c is None else np.asarray(w2c, np.float64).reshape(4, 4)
-    return RootImage(str(path), np.ascontiguousarray(rgb, np.float32), np.ascontiguousarray(alpha), depth, kind,
-                     channel, origin, display, w2c, space)
+    return RootImage(str(path), np.ascontiguousarray(rgb.reshape(h, w, n, 3), np.float32),
+                     np.ascontiguousarray(alpha), depth, kind, channel, origin, display, w2c, space, bool(spec.deep))
+
+
+def _read_deep(inp, spec, path: Path) -> np.ndarray:
+    """(h, w, S, C) float32 samples of a deep image, each pixel's sorted by its depth channel and
+    padded with NaN depth (and 0 elsewhere) to the most samples S of any pixel."""
+    dd = inp.read_native_deep_image(0, 0)
+    if dd is None:
+        raise MinwarpError(f"--root {path}: cannot read its deep samples ({_one_line(inp.geterror())})")
+    names = tuple(spec.channelnames)
+    z = next((names.index(c) for c in VIEW_DEPTH_CHANNELS + RAY_DISTANCE_CHANNELS if c in names), None)
+    n_pix, n_ch = spec.width * spec.height, spec.nchannels
+    counts = np.array([dd.samples(p) for p in range(n_pix)], np.int64)
+    out = np.zeros((n_pix, max(1, int(counts.max(initial=0))), n_ch), np.float32)
+    if z is not None:
+        out[..., z] = np.nan
+    for p in np.nonzero(counts)[0]:
+        for k in range(counts[p]):
+            for c in range(n_ch):
+                out[p, k, c] = dd.deep_value(int(p), c, k)
+        if z is not None and counts[p] > 1:
+            out[p, :counts[p]] = out[p, np.argsort(out[p, :counts[p], z], kind="stable")]
+    return out.reshape(spec.height, spec.width, out.shape[1], n_ch)
 
 
 def _one_line(text: str) -> str:
@@ -250,10 +279,11 @@ def _vec(v) -> str:
 class PlacedRoot:
     """The beauty on the LDI's pixel grid (the extended frame of :mod:`planner.guard`).
 
-    ``color``: (H, W, 3) float32 scene-linear, unpremultiplied (``RGB / A``); ``depth``: (H, W)
-    float64 view depth, scene units, NaN where the beauty has no surface or does not reach;
+    ``color``: (H, W, S, 3) float32 scene-linear, unpremultiplied (``RGB / A``); ``depth``: (H, W, S)
+    float64 view depth, scene units, NaN where the beauty has no surface or does not reach (S: the
+    samples of a deep beauty, 1 for a flat one);
     ``inside``: (H, W) bool, the pixels the beauty's data window covers; ``tolerance``: relative
-    depth tolerance of :meth:`matches`.
+    depth tolerance of :meth:`match`.
     """
 
     root: RootImage
@@ -262,16 +292,19 @@ class PlacedRoot:
     inside: np.ndarray
     tolerance: float = DEPTH_TOLERANCE
 
-    def matches(self, pixel: np.ndarray, depth: np.ndarray) -> np.ndarray:
-        """(n,) bool: whether LDI pixels ``pixel`` (n,) flat indices, whose front hit lies at view
-        depth ``depth`` (n,), show the beauty's surface there."""
-        given = self.depth.reshape(-1)[pixel]
+    def match(self, pixel: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Texels at LDI pixels ``pixel`` (n,) flat indices and view depths ``depth`` (n,): ((n,) bool
+        whether a sample of the beauty lies there, (n, 3) float32 the colour of the nearest such)."""
+        n_s = self.depth.shape[-1]
+        given = self.depth.reshape(-1, n_s)[pixel]
         with np.errstate(invalid="ignore"):
-            return np.abs(given - depth) <= self.tolerance * np.maximum(np.abs(depth), 1e-300)  # NaN: False
+            near = np.abs(given - depth[:, None]) <= self.tolerance * np.maximum(np.abs(depth), 1e-300)[:, None]
+        first = np.argmax(near, axis=1)  # samples are sorted by depth: the nearest match
+        return near.any(axis=1), self.color.reshape(-1, n_s, 3)[pixel, first]
 
     def surface(self) -> np.ndarray:
         """(H, W) bool: pixels where the beauty shows a surface."""
-        return np.isfinite(self.depth)
+        return np.isfinite(self.depth).any(axis=-1)
 
 
 def place_root(root: RootImage, camera: CameraState, width: int, height: int, guard: int = 0,
@@ -300,8 +333,9 @@ def place_root(root: RootImage, camera: CameraState, width: int, height: int, gu
         raise MinwarpError(f"--root {root.path}: a {fw}x{fh} image: expected the {width}x{height} frame (--res){band}")
     # the overlap of the data window with the LDI, in LDI pixels [lx0, lx1) x [ly0, ly1)
     lx0, ly0, lx1, ly1 = max(0, x0), max(0, y0), min(ew, x0 + dw), min(eh, y0 + dh)
-    color = np.zeros((eh, ew, 3), np.float32)
-    depth = np.full((eh, ew), np.nan)
+    n_s = root.depth.shape[-1]
+    color = np.zeros((eh, ew, n_s, 3), np.float32)
+    depth = np.full((eh, ew, n_s), np.nan)
     inside = np.zeros((eh, ew), bool)
     src = (slice(ly0 - y0, ly1 - y0), slice(lx0 - x0, lx1 - x0))
     dst = (slice(ly0, ly1), slice(lx0, lx1))
@@ -314,7 +348,7 @@ def place_root(root: RootImage, camera: CameraState, width: int, height: int, gu
         cam = ThinLensCamera(camera, ew, eh)
         ys, xs = np.mgrid[ly0:ly1, lx0:lx1]
         _, d = cam.camera_rays(xs.ravel() + 0.5, ys.ravel() + 0.5)  # lens centre: the pinhole's rays
-        depth[dst] = view_depth_of(depth[dst], -d[:, 2].reshape(xs.shape))
+        depth[dst] = view_depth_of(depth[dst], -d[:, 2].reshape(xs.shape + (1,)))
     return PlacedRoot(root, color, depth, inside, tolerance)
 
 
@@ -324,7 +358,8 @@ class RootReport:
     pixels of the beauty where it and the stage disagree (a surface in one and not the other, or
     depths apart by more than the tolerance) were shaded by minwarp; ``uncovered``: front texels
     outside the beauty's data window (guard band), shaded by minwarp; ``surface``: pixels inside
-    the beauty showing a surface in it or on the stage."""
+    the beauty showing a surface in it or on the stage; ``back_matched``: back-layer texels that
+    took a sample of a deep beauty."""
 
     path: str
     channel: str
@@ -335,6 +370,7 @@ class RootReport:
     uncovered: int
     surface: int
     tolerance: float
+    back_matched: int = 0  # back-layer texels that took a deep beauty's sample
 
     def as_extra(self) -> dict:
         """The JSON record kept in ``Ldi.extra["root"]`` (``RootReport(**record)`` rebuilds it)."""
@@ -348,6 +384,8 @@ class RootReport:
                 f"{100 * self.tolerance:g} % (shaded by minwarp)")
         if self.uncovered:
             line += f"; {self.uncovered} guard-band texels outside its data window (shaded by minwarp)"
+        if self.back_matched:
+            line += f"; {self.back_matched} back-layer texels take its deep samples"
         return line
 
 
@@ -355,10 +393,10 @@ def match_front(placed: PlacedRoot, pixel: np.ndarray, depth: np.ndarray, n_pixe
     """Match the front layer's texels against the beauty (module doc).
 
     ``pixel``: (n,) flat LDI indices of the front layer's texels, ``depth``: (n,) their view depth;
-    ``n_pixels``: H * W. Returns ((n,) bool matched, the report); MinwarpError when fewer than
+    ``n_pixels``: H * W. Returns ((n,) bool matched, (n, 3) their colours, the report); MinwarpError when fewer than
     :data:`MIN_MATCHED_FRACTION` of the surface pixels inside the beauty match.
     """
-    ok = placed.matches(pixel, depth)
+    ok, color = placed.match(pixel, depth)
     stage = np.zeros(n_pixels, bool)
     stage[pixel] = True
     inside = placed.inside.reshape(-1)
@@ -372,7 +410,7 @@ def match_front(placed: PlacedRoot, pixel: np.ndarray, depth: np.ndarray, n_pixe
             f"--root {root.path}: the depth of only {100.0 * matched / surface:.0f} % of its {surface} surface pixels "
             f"matches the stage within {100 * placed.tolerance:g} %: another camera, frame or depth convention "
             f"({root.channel} read as {'depth along the view axis' if root.depth_kind == 'view' else 'distance along the ray'})")
-    return ok, report
+    return ok, color, report
 
 
 #: why an external root has no light dimensions (module doc, "Light layers")

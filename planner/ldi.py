@@ -57,8 +57,9 @@ def render_ldi(
     ``shading="gi"`` adds the indirect radiance of ``gi`` (default :class:`planner.gi.GiSettings`)
     to the colour (:mod:`planner.gi`), for every sub-pixel ray.
     ``root``: a beauty from another renderer on this LDI's grid (:mod:`planner.external_root`):
-    front texels whose depth matches it take its colour and are not shaded (no light channels);
-    the others, and every back layer, are shaded as ``shading`` says. ``extra["root"]`` records
+    front texels whose depth matches it take its colour and are not shaded (no light channels),
+    and so do back-layer texels matching a sample of a deep beauty; the others are shaded as
+    ``shading`` says. ``extra["root"]`` records
     what matched (:class:`planner.external_root.RootReport`). Needs ``spp == 1``.
     """
     if max_layers < 1:
@@ -83,7 +84,10 @@ def render_ldi(
         for k, hits in enumerate(layers):
             idx = np.nonzero(hits.hit)[0]
             if k == 0 and root is not None:
-                values, report = _front_from_root(ctx, root, _subset(hits, idx), idx, origins[idx], dirs[idx])
+                values, report = _layer_from_root(ctx, root, _subset(hits, idx), idx, origins[idx], dirs[idx])
+            elif root is not None and root.root.deep:
+                values, matched = _layer_from_root(ctx, root, _subset(hits, idx), idx, origins[idx], dirs[idx], False)
+                report.back_matched += matched
             else:
                 values = _texels(ctx, _subset(hits, idx), origins[idx], dirs[idx])
             values["alpha"] = np.ones(idx.size)
@@ -120,11 +124,16 @@ def _geometry(ctx, hits: Hits, origins: np.ndarray, dirs: np.ndarray) -> dict[st
             "object_id": object_ids[hits.item], "prim_id": hits.prim, "bary": hits.bary}
 
 
-def _front_from_root(ctx, root: PlacedRoot, hits: Hits, idx: np.ndarray, origins, dirs):
-    """The front layer's texels at LDI pixels ``idx`` with an external root: matched ones take the
-    beauty's colour unshaded (zero light channels), the rest are shaded (:func:`_texels`)."""
+def _layer_from_root(ctx, root: PlacedRoot, hits: Hits, idx: np.ndarray, origins, dirs, front: bool = True):
+    """One layer's texels at LDI pixels ``idx`` with an external root: matched ones take the
+    beauty's colour unshaded (zero light channels), the rest are shaded (:func:`_texels`).
+    Returns (values, the :class:`RootReport` of the front layer, or the matched count of a back
+    layer of a deep root)."""
     geometry = _geometry(ctx, hits, origins, dirs)
-    ok, report = match_front(root, idx, geometry["depth"], root.depth.size)
+    if front:
+        ok, color, report = match_front(root, idx, geometry["depth"], root.depth.shape[0] * root.depth.shape[1])
+    else:
+        (ok, color), report = root.match(idx, geometry["depth"]), None
     values = {name: np.zeros((idx.size,) + v.shape[1:], v.dtype) for name, v in geometry.items()}
     n_l = len(ctx[2])
     values["color"] = np.zeros((idx.size, 3))
@@ -132,12 +141,12 @@ def _front_from_root(ctx, root: PlacedRoot, hits: Hits, idx: np.ndarray, origins
         values.update(irradiance=np.zeros((idx.size, n_l, 3)), visibility=np.zeros((idx.size, n_l)))
     for name, v in geometry.items():
         values[name][ok] = v[ok]
-    values["color"][ok] = root.color.reshape(-1, 3)[idx[ok]]
+    values["color"][ok] = color[ok]
     rest = np.nonzero(~ok)[0]
     if rest.size:
         for name, v in _texels(ctx, _subset(hits, rest), origins[rest], dirs[rest]).items():
             values[name][rest] = v
-    return values, report
+    return values, (report if front else int(np.count_nonzero(ok)))
 
 
 def _texels(ctx, hits: Hits, origins: np.ndarray, dirs: np.ndarray) -> dict[str, np.ndarray]:

@@ -80,7 +80,7 @@ def test_overscan_fills_the_guard_band_and_the_extended_frame_is_accepted(tmp_pa
     placed = place_root(root, wide, W, H, guard)
     assert placed.inside.all()
     sub = rgba[over - guard:over - guard + H + 2 * guard, over - guard:over - guard + W + 2 * guard]
-    np.testing.assert_allclose(placed.color, sub[..., :3] / sub[..., 3:], rtol=1e-6)
+    np.testing.assert_allclose(placed.color[:, :, 0], sub[..., :3] / sub[..., 3:], rtol=1e-6)
     np.testing.assert_allclose(placed.depth, D, rtol=1e-6)
     # a band wider than the overscan: the outer ring is not covered
     wider = place_root(root, widen_camera(cam, W, H, over + 2), W, H, over + 2)
@@ -148,9 +148,9 @@ def test_colour_is_converted_from_the_files_space(tmp_path):
     buf.write(str(tmp_path / "chroma2.exr"))
     write_beauty(tmp_path / "plain.exr", rgba, depth, "Z")
     tagged, chroma, plain = (read_root(tmp_path / n) for n in ("tagged.exr", "chroma2.exr", "plain.exr"))
-    np.testing.assert_allclose(tagged.rgb[0, 0], AP1_RED_IN_REC709, atol=2e-3)  # OCIO
-    np.testing.assert_allclose(chroma.rgb[0, 0], AP1_RED_IN_REC709, atol=2e-3)  # our Bradford matrix
-    np.testing.assert_array_equal(plain.rgb[0, 0], [1.0, 0.0, 0.0])
+    np.testing.assert_allclose(tagged.rgb[0, 0, 0], AP1_RED_IN_REC709, atol=2e-3)  # OCIO
+    np.testing.assert_allclose(chroma.rgb[0, 0, 0], AP1_RED_IN_REC709, atol=2e-3)  # our Bradford matrix
+    np.testing.assert_array_equal(plain.rgb[0, 0, 0], [1.0, 0.0, 0.0])
     assert "ap1" in tagged.color_space and "untagged" in plain.color_space  # OIIO writes ACEScg as lin_ap1_scene
     np.testing.assert_allclose(chromaticity_matrix((0.64, 0.33, 0.30, 0.60, 0.15, 0.06, 0.3127, 0.3290)), np.eye(3),
                                atol=1e-9)
@@ -205,3 +205,45 @@ def test_soft_shadows_are_off_with_an_external_root():
     assert effects_for_root(Effects(True, False, False, (0.0, 0.0)), "dof") == Effects(True, False, False, (0.0, 0.0))
     with pytest.raises(MinwarpError, match="--effects shadows is impossible with --root"):
         effects_for_root(on, "dof,shadows")
+
+
+def _write_deep(path, samples):
+    """A deep OpenEXR of ``samples[(y, x)] = [(r, g, b, a, z), ...]`` (in any depth order), H x W."""
+    import OpenImageIO as oiio
+
+    spec = oiio.ImageSpec(W, H, 5, oiio.FLOAT)
+    spec.channelnames, spec.deep = ("R", "G", "B", "A", "Z"), True
+    dd = oiio.DeepData()
+    dd.init(spec)
+    for (y, x), values in samples.items():
+        dd.set_samples(y * W + x, len(values))
+        for k, v in enumerate(values):
+            for c in range(5):
+                dd.set_deep_value(y * W + x, c, k, float(v[c]))
+    out = oiio.ImageOutput.create(str(path))
+    assert out.open(str(path), spec) and out.write_deep_image(dd)
+    out.close()
+
+
+def test_a_deep_beauty_gives_every_layer_it_has_a_sample_of(tmp_path):
+    snap = _plane_scene([point_light((3.0, 4.0, 8.0))])
+    plain = render_ldi(snap, W, H, 4, "lit")
+    tints = np.array([[0.9, 0.1, 0.1], [0.1, 0.9, 0.1], [0.1, 0.1, 0.9], [0.5, 0.5, 0.5]])
+    samples = {}
+    for y in range(H):
+        for x in range(W):
+            layers = [k for k in range(plain.layer_count) if np.isfinite(plain.depth[k, y, x])]
+            a = 0.25 if (y, x) == (8, 12) else 1.0  # a partly covering front sample, premultiplied
+            samples[(y, x)] = [(*(tints[k] * (a if k == 0 else 1.0)), a if k == 0 else 1.0, plain.depth[k, y, x])
+                               for k in reversed(layers)]  # written back to front: the reader sorts
+    _write_deep(tmp_path / "deep.exr", samples)
+    root = read_root(tmp_path / "deep.exr")
+    assert root.deep and root.depth.shape[-1] == max(len(v) for v in samples.values())
+    ldi = render_ldi(snap, W, H, 4, "lit", root=place_root(root, snap.camera, W, H))
+    report = RootReport(**ldi.extra["root"])
+    cov = plain.coverage
+    assert report.matched == W * H and report.back_matched == int(cov[1:].sum()) > 0, report
+    for k in range(plain.layer_count):
+        np.testing.assert_allclose(ldi.color[k][cov[k]], np.broadcast_to(tints[k], ldi.color[k][cov[k]].shape),
+                                   rtol=1e-6, err_msg=f"layer {k}")
+    assert "back-layer texels take its deep samples" in report.message()
