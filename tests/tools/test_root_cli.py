@@ -119,8 +119,9 @@ def test_a_mitsuba_root_warped_to_depth_of_field_matches_mitsubas_thin_lens(tmp_
     pytest.importorskip("mitsuba")
     from tools.root_check import run_check
 
-    row = run_check("garden", tmp_path, (192, 192), "lit", root_spp=256, spp=1024, overscan=48)
-    # measured (SSIM, PSNR dB): external root (.97x, xx), minwarp's own root (.9xx, xx)
+    row = run_check("garden", tmp_path, (128, 128), "lit", root_spp=1024, spp=4096, overscan=32)
+    # measured (SSIM, PSNR dB; 2 cores, ~4 min): external root (.976, 34.4), minwarp's own root (.966,
+    # 32.2); with 256 / 1024 spp at 192² both score ~.954: Mitsuba's noise, not the warp, sets that floor
     assert row["root_ssim"] >= 0.97, row
     assert row["root_psnr"] > row["own_psnr"], row
     assert abs(row["root_gain"] - 1.0) < 0.05, row  # the same lights: no gain needed
