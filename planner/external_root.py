@@ -124,7 +124,7 @@ def read_root(path) -> RootImage:
 
     path = Path(path)
     if not path.is_file():
-        raise MinwarpError(f"--root {path}: no such file")
+        raise MinwarpError(f"--root {path}: {'a folder, not an image' if path.is_dir() else 'no such file'}")
     inp = oiio.ImageInput.open(str(path))
     if inp is None:
         raise MinwarpError(f"--root {path}: not a readable image ({_one_line(oiio.geterror())})")

@@ -7,7 +7,9 @@ outside [near, far] are not seen, :meth:`planner.camera.ThinLensCamera.clip_dist
 layer is shaded with :func:`planner.shading.shade` and stored float32. Layers that end up empty
 are dropped. An area light's irradiance channel is that of the whole light (the executors keep
 it and move only visibility over the light samples), its visibility that of the centre
-(:mod:`planner.shading`).
+(:mod:`planner.shading`). With a root from another renderer (``--root``,
+:mod:`planner.external_root`) the front texels whose depth matches its beauty take its colour
+instead of being shaded.
 """
 
 from __future__ import annotations

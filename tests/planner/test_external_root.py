@@ -101,6 +101,7 @@ def _error(path, match):
 def test_bad_files_give_one_line_naming_the_file(tmp_path):
     cam = look_down_z(D)
     _error(tmp_path / "none.exr", "no such file")
+    _error(tmp_path, "a folder, not an image")
     (tmp_path / "text.exr").write_text("not an image")
     _error(tmp_path / "text.exr", "not a readable image")
     rgba, depth = np.ones((H, W, 4), np.float32), np.full((H, W), D)
