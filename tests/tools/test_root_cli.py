@@ -71,6 +71,17 @@ def test_an_antialiased_root_beats_the_one_ray_ldi_against_the_ground_truth(gard
     assert ratio[0] == pytest.approx(1.0, abs=0.02) and ratio[1] < 0.7 and ratio[2] < 0.42, ratio
 
 
+def test_flow_and_bake_keep_the_roots_record_in_the_plan(garden, tmp_path):
+    from flowschema import usd_io
+
+    beauty = str(garden["dir"] / "beauty.exr")
+    assert main(["flow", garden["scene"], *SHOT, "--root", beauty, "-o", str(tmp_path / "flow.usdc")]) == 0
+    assert main(["bake", garden["scene"], *SHOT, "--root", beauty, "-o", str(tmp_path / "plan.usdc")]) == 0
+    for name in ("flow.usdc", "plan.usdc"):
+        ldi = usd_io.read_flow(tmp_path / name)[0]
+        assert ldi.extra["root"]["path"] == beauty and ldi.extra["root"]["matched"] >= 0.9 * RES[0] * RES[1], name
+
+
 def _fails(argv, tmp_path, capsys, match):
     out = tmp_path / ("out.usdc" if argv[0] == "bake" else "out.exr")
     assert main([*argv, "-o", str(out)]) == 2
