@@ -96,7 +96,7 @@ def render_ldi(
             _store(out, k, idx, values)
             progress.update(progress.done + idx.size)
         if root is not None and not layers:  # the stage shows nothing: every surface of the beauty mismatches
-            report = match_front(root, np.zeros(0, np.int64), np.zeros(0), width * height)[1]
+            report = match_front(root, np.zeros(0, np.int64), np.zeros(0), width * height)[2]
         progress.close()
     else:
         out = _render_aa(ctx, cam, width, height, max_layers, spp, seed, log)

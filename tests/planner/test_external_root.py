@@ -195,6 +195,9 @@ def test_a_beauty_of_another_shot_is_refused_before_shading(tmp_path):
     empty = dataclasses.replace(snap, meshes=(behind,))  # a stage that shows nothing where the beauty has surfaces
     with pytest.raises(MinwarpError, match="only 0 %"):
         render_ldi(empty, W, H, 4, "albedo", root=place_root(read_root(tmp_path / "far.exr"), snap.camera, W, H))
+    write_beauty(tmp_path / "nothing.exr", np.zeros((H, W, 4), np.float32), np.full((H, W), np.inf), "Z")
+    none = render_ldi(empty, W, H, 4, "albedo", root=place_root(read_root(tmp_path / "nothing.exr"), snap.camera, W, H))
+    assert none.extra["root"]["matched"] == none.extra["root"]["surface"] == 0  # both empty: they agree
     with pytest.raises(MinwarpError, match="--ldi-spp 1"):
         render_ldi(snap, W, H, 4, "albedo", spp=4, root=placed)
 
