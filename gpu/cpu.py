@@ -646,7 +646,8 @@ class CpuExecutor:
     thread for frames up to :data:`SMALL_WORK` pixel-layers);
     ``premultiplied``: premultiply RGB by alpha in the result (default straight RGB);
     ``tolerance``: the stop rule's target on a plan with nested levels (None: the plan's, 0: every
-    level; :class:`gpu.executor.StopRule`).
+    level; :class:`gpu.executor.StopRule`); ``on_accumulators(acc)``: called once at the end with
+    the un-normalised sums (:class:`gpu.executor.Accumulators`) the images are normalised from.
     """
 
     name = "cpu"
@@ -654,7 +655,8 @@ class CpuExecutor:
     def __init__(self, search: str = "occlusion", sort_layers: bool = True, subpixel: bool = True,
                  skip_tiles: bool = True, on_sample: Callable[[SampleState], None] | None = None,
                  threads: int | None = None, premultiplied: bool = False, tolerance: float | None = None,
-                 on_step: Callable[[int], None] | None = None):
+                 on_step: Callable[[int], None] | None = None,
+                 on_accumulators: Callable[[ex.Accumulators], None] | None = None):
         if search not in SEARCH_MODES:
             raise ValueError(f"search must be one of {SEARCH_MODES}, got {search!r}")
         self.search = search
@@ -666,6 +668,7 @@ class CpuExecutor:
         self.threads = threads
         self.premultiplied = premultiplied
         self.tolerance = tolerance
+        self.on_accumulators = on_accumulators
 
     def replay(self, ldi: Ldi, flow: FlowModel, plan: Plan, progressive: float = 1.0,
                stats: dict | None = None) -> dict[str, np.ndarray]:
@@ -810,6 +813,8 @@ class CpuExecutor:
         acc_rgb, acc_w, acc_cov = (a.reshape((n_o, h, w) + a.shape[2:]) for a in acc)
         if stop is not None:
             stop.apply(acc_rgb, acc_w, acc_cov)
+        if self.on_accumulators is not None:
+            self.on_accumulators(ex.Accumulators(acc_rgb, acc_w, acc_cov, total))
         images = ex.finalize(acc_rgb, acc_w, total, self.premultiplied, acc_cov=acc_cov)
         if stats is not None:
             n_steps = steps_done

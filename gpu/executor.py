@@ -632,6 +632,43 @@ def finalize(acc_rgb: np.ndarray, acc_w: np.ndarray, total: np.ndarray, premulti
     return np.concatenate([rgb, alpha[..., None]], axis=-1).astype(np.float32)
 
 
+@dataclass
+class Accumulators:
+    """A replay's un-normalised sums before :func:`finalize` (§5.4; the module docstring's
+    *Aggregation*): what an executor hands its ``on_accumulators`` callback, and what the parts
+    of one frame replayed on several nodes add up (:mod:`gpu.parts`).
+
+    ``rgb`` (n_o, H, W, 3): sum of ``A[i, o] * rgb_i`` (premultiplied by coverage) over the
+    samples where the pixel is defined; ``weight`` (n_o, H, W, C): sum of ``A[i, o]`` there (C = 1,
+    or 3 for RGB weights); ``coverage`` (n_o, H, W): sum of ``mean_c A[i, o] * coverage_i``;
+    ``total`` (n_o, C): sum of A over the replayed samples. Float64 (the GL executor's float32
+    sums widened); the stop rule's frozen tiles already put back. Sums of disjoint sample sets add
+    (:meth:`__add__`), and :meth:`finalize` of the sum is the replay of the union."""
+
+    rgb: np.ndarray
+    weight: np.ndarray
+    coverage: np.ndarray
+    total: np.ndarray
+
+    def __add__(self, other: "Accumulators") -> "Accumulators":
+        if self.rgb.shape != other.rgb.shape or self.weight.shape != other.weight.shape:
+            raise MinwarpError(f"accumulators of shapes {self.rgb.shape} and {other.rgb.shape} do not add")
+        return Accumulators(self.rgb + other.rgb, self.weight + other.weight, self.coverage + other.coverage,
+                            self.total + other.total)
+
+    def crop(self, guard: int) -> "Accumulators":
+        """The sums of the frame inside a ``guard`` px band (see :func:`gpu.outputs.crop_guard_band`)."""
+        g = int(guard)
+        if g == 0:
+            return self
+        return Accumulators(self.rgb[:, g:-g, g:-g], self.weight[:, g:-g, g:-g], self.coverage[:, g:-g, g:-g],
+                            self.total)
+
+    def finalize(self, premultiplied: bool = False) -> np.ndarray:
+        """(n_o, H, W, 4) float32 RGBA: :func:`finalize` of these sums."""
+        return finalize(self.rgb, self.weight, self.total, premultiplied, acc_cov=self.coverage)
+
+
 def warmup_case(size: int = 4, lit: bool = True) -> tuple[Ldi, FlowModel, Plan]:
     """A tiny two-layer, two-sample (ldi, flow, plan) whose replay makes numba compile every
     kernel of an executor (numba compiles on the first call), so timings exclude JIT time. The

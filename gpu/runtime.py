@@ -97,13 +97,15 @@ class GlExecutor:
     the plan's) and ``ctx``: a moderngl context (default: :func:`gpu.context.create_context`, created on
     first use and kept). ``on_sample(state)`` receives a :class:`gpu.cpu.SampleState` read back
     from the GPU after every step (slow; for tests and tools); ``on_step(done)`` the number of
-    steps done, read back nothing (progress)."""
+    steps done, read back nothing (progress); ``on_accumulators(acc)`` the un-normalised sums
+    (:class:`gpu.executor.Accumulators`, float32 widened) once at the end."""
 
     name = "gl"
 
     def __init__(self, ctx=None, search: str = "occlusion", sort_layers: bool = True, subpixel: bool = True,
                  skip_tiles: bool = True, on_sample: Callable | None = None, premultiplied: bool = False,
-                 tolerance: float | None = None, on_step: Callable[[int], None] | None = None):
+                 tolerance: float | None = None, on_step: Callable[[int], None] | None = None,
+                 on_accumulators: Callable[[ex.Accumulators], None] | None = None):
         if search not in SEARCH_MODES:
             raise ValueError(f"search must be one of {SEARCH_MODES}, got {search!r}")
         self._ctx = ctx
@@ -116,6 +118,7 @@ class GlExecutor:
         self.on_step = on_step
         self.premultiplied = premultiplied
         self.tolerance = tolerance
+        self.on_accumulators = on_accumulators
         self._programs: dict = {}
 
     @property
@@ -505,6 +508,8 @@ class _Replay:
         acc_rgb, acc_w, acc_cov = self.read_accumulators()
         if self.stop is not None:
             self.stop.apply(acc_rgb, acc_w, acc_cov)
+        if self.o.on_accumulators is not None:
+            self.o.on_accumulators(ex.Accumulators(acc_rgb, acc_w, acc_cov, total))
         n_steps = steps_done
         images = ex.finalize(acc_rgb, acc_w, total, self.o.premultiplied, acc_cov=acc_cov)
         n_warp = max(n_steps - 1, 0)
