@@ -448,3 +448,83 @@ def _multiview_job(views: list[tuple[str, np.ndarray, dict[str, str]]]):
         write_images(tmp, specs, [np.ascontiguousarray(v[1], np.float32) for v in views])
 
     return write
+
+
+# ----------------------------------------------------------------------------- partial accumulators
+
+#: ``format`` of a part file's metadata (:func:`write_partial`)
+PART_FORMAT = "minwarp.part"
+PART_VERSION = 1
+
+
+def write_partial(path, acc, outputs: tuple[OutputSpec, ...], metadata: dict) -> Path:
+    """One part of a frame replayed across nodes (:mod:`gpu.parts`): the un-normalised sums
+    ``acc`` (:class:`gpu.executor.Accumulators` of the frame, guard band cut) as a multi-part
+    float32 EXR, atomically (:func:`flowschema.exr_io.write_parts`).
+
+    One EXR part per output, named after it, with channels ``R G B`` (sum of ``A rgb``), ``W``
+    (sum of A; ``W.R W.G W.B`` for RGB weights) and ``C`` (sum of ``A coverage``). The JSON
+    ``minwarp:metadata`` of every part holds ``format = "minwarp.part"``, ``version``, the
+    outputs (name, kind, params), ``total`` (sum of A per output, float64 as JSON numbers) and
+    ``metadata``'s items (the part index, the plan's content id, ...: :mod:`tools.farm.parts`).
+    The float64 sums are rounded to float32 (relative 2^-24 per value)."""
+    from flowschema.exr_io import write_parts
+
+    outputs = tuple(outputs)
+    if acc.rgb.shape[0] != len(outputs):
+        raise MinwarpError(f"{path}: {acc.rgb.shape[0]} accumulators for {len(outputs)} outputs")
+    n_c = acc.weight.shape[-1]
+    parts = []
+    for o, spec in enumerate(outputs):
+        ch = {c: np.ascontiguousarray(acc.rgb[o, ..., k], np.float32) for k, c in enumerate("RGB")}
+        names = ("W",) if n_c == 1 else ("W.R", "W.G", "W.B")
+        ch.update({c: np.ascontiguousarray(acc.weight[o, ..., k], np.float32) for k, c in enumerate(names)})
+        ch["C"] = np.ascontiguousarray(acc.coverage[o], np.float32)
+        parts.append((spec.name, ch))
+    meta = {**metadata, "format": PART_FORMAT, "version": PART_VERSION,
+            "outputs": [{"name": s.name, "kind": s.kind, "params": s.params} for s in outputs],
+            "total": np.asarray(acc.total, np.float64).tolist()}
+    return write_parts(path, parts, meta)
+
+
+def read_partial(path):
+    """Inverse of :func:`write_partial`: ``(Accumulators (float64), outputs, metadata)``.
+    MinwarpError naming the file when it is not a readable part file."""
+    from flowschema.exr_io import read_parts
+    from gpu.executor import Accumulators
+
+    parts, meta = read_parts(path)
+    if meta.get("format") != PART_FORMAT:
+        raise MinwarpError(f"{path}: not a minwarp part file (format {meta.get('format')!r}, expected "
+                           f"'{PART_FORMAT}': write parts with minwarp replay --part I/N)")
+    if meta.get("version") != PART_VERSION:
+        raise MinwarpError(f"{path}: part file version {meta.get('version')!r}; this minwarp reads {PART_VERSION}")
+    try:
+        outputs = tuple(OutputSpec(str(o["name"]), str(o["kind"]), dict(o.get("params") or {}))
+                        for o in meta["outputs"])
+        total = np.asarray(meta["total"], np.float64)
+    except (KeyError, TypeError, ValueError) as err:
+        raise MinwarpError(f"{path}: part file metadata lacks its outputs or totals ({err})") from None
+    by_name = dict(parts)
+    if [s.name for s in outputs] != [name for name, _ in parts] or total.shape[:1] != (len(outputs),):
+        raise MinwarpError(f"{path}: the part file's images do not match its outputs")
+    rgb, weight, cov = [], [], []
+    for spec in outputs:
+        ch = by_name[spec.name]
+        names = ("W",) if "W" in ch else ("W.R", "W.G", "W.B")
+        need = ("R", "G", "B", *names, "C")
+        missing = [c for c in need if c not in ch]
+        if missing or len({ch[c].shape for c in need}) != 1:
+            raise MinwarpError(f"{path}: output '{spec.name}': channel {missing[0] if missing else 'sizes'} "
+                               f"missing or mismatched")
+        rgb.append(np.stack([ch[c] for c in "RGB"], axis=-1))
+        weight.append(np.stack([ch[c] for c in names], axis=-1))
+        cov.append(ch["C"])
+    try:
+        acc = Accumulators(np.asarray(rgb, np.float64), np.asarray(weight, np.float64), np.asarray(cov, np.float64),
+                           total)
+    except ValueError:
+        raise MinwarpError(f"{path}: the outputs' images differ in size") from None
+    if total.ndim != 2 or total.shape[1] != acc.weight.shape[-1]:
+        raise MinwarpError(f"{path}: totals of shape {total.shape} do not match the weights")
+    return acc, outputs, meta

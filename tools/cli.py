@@ -385,7 +385,21 @@ def cmd_replay(args) -> int:
 
     out = _output_path(args.output, (".exr",))
     probe_layer(args.plan)
+    if args.part is not None:  # one part of the frame, for minwarp merge (tools.farm.parts)
+        from tools.farm.parts import replay_part
+
+        replay_part(args.plan, out, args.part, args.backend, args.progressive, log=_log, frame=args.frame,
+                    tolerance=args.replay_tolerance)
+        return 0
     replay(args.plan, out, args.backend, args.progressive, log=_log, tolerance=args.replay_tolerance, frame=args.frame)
+    return 0
+
+
+def cmd_merge(args) -> int:
+    """Sum the parts of a frame (replay --part I/N) into the outputs replay writes (tools.farm.parts)."""
+    from tools.farm.parts import merge
+
+    merge(args.parts, _output_path(args.output, (".exr",)), log=_log, frame=args.frame)
     return 0
 
 
@@ -739,9 +753,19 @@ def _parser() -> argparse.ArgumentParser:
                         help="stop rule target on a plan with levels (default: the plan's; 0: every level)")
     _replay_args(replay)
     replay.add_argument("-o", "--output", type=Path, required=True, metavar="PATH", help="output image (.exr)")
+    replay.add_argument("--part", default=None, metavar="I/N",
+                        help="replay part I of N balanced parts of the plan into partial sums for minwarp merge "
+                             "(the fixed plan: --tolerance 0)")
     replay.add_argument("--frame", type=float, default=None, help=argparse.SUPPRESS)  # set per frame by --frames
     _farm_args(replay)
     replay.set_defaults(func=cmd_replay, verb="replay")
+
+    merge = sub.add_parser("merge", help="sum the parts of a frame (replay --part I/N) into its outputs")
+    merge.add_argument("parts", type=Path, nargs="+", metavar="PART", help="part files, all N of them (.exr)")
+    merge.add_argument("-o", "--output", type=Path, required=True, metavar="PATH", help="output image (.exr)")
+    merge.add_argument("--frame", type=float, default=None, help=argparse.SUPPRESS)  # set per frame by --frames
+    _farm_args(merge)
+    merge.set_defaults(func=cmd_merge, verb="merge")
 
     render = sub.add_parser("render", help="bake + replay: the main job")
     _shot_args(render)

@@ -1,8 +1,8 @@
 """One command over a range of frames (``--frames``), as a farm task runs it.
 
 Each frame runs the verb with ``--frame F`` and its paths numbered (:mod:`flowschema.frames`):
-the verb's output (``-o``; the image writers number their own files, :mod:`gpu.outputs`) and, for
-``replay``, the plan it reads (``plan.####.usdc``). Every frame is written atomically
+the verb's output (``-o``; the image writers number their own files, :mod:`gpu.outputs`), for
+``replay`` the plan it reads (``plan.####.usdc``) and for ``merge`` the part files. Every frame is written atomically
 (:mod:`flowschema.atomic`), so a killed task loses at most the frame in flight, and a rerun with
 ``--skip-existing`` finishes the range: a frame is skipped when its files exist (one atomic commit
 writes all of a frame's files, so one of them stands for all).
@@ -24,7 +24,7 @@ from usd_plugin.errors import MinwarpError
 #: exit code when some frames of a range failed (the others were written)
 EXIT_SOME_FRAMES_FAILED = 3
 #: verbs whose output files the image writers number (frame token kept in the path they get)
-IMAGE_VERBS = ("reference", "replay", "render")
+IMAGE_VERBS = ("reference", "replay", "render", "merge")
 
 
 def frame_args(args, frame: int):
@@ -35,6 +35,8 @@ def frame_args(args, frame: int):
         a.output = framelib.frame_path(args.output, frame)
     if args.verb == "replay":
         a.plan = framelib.frame_path(args.plan, frame)
+    if args.verb == "merge":
+        a.parts = [framelib.frame_path(p, frame) for p in args.parts]
     return a
 
 
@@ -64,7 +66,8 @@ def run_frames(args, frames, run_one, say=print, reporter=None) -> int:
     :func:`flowschema.frames.parse_frames`; module doc); the exit code."""
     if args.frame is not None:
         raise MinwarpError("--frame and --frames: give one of them")
-    numbered = [("-o", args.output)] + ([("PLAN", args.plan)] if args.verb == "replay" else [])
+    numbered = ([("-o", args.output)] + ([("PLAN", args.plan)] if args.verb == "replay" else [])
+                + [("PART", p) for p in getattr(args, "parts", None) or ()])
     for flag, path in numbered:
         framelib.frame_path(path, 0)  # a token in a folder, or two tokens, is an error now
         if len(frames) > 1 and not framelib.has_frame_token(path):
