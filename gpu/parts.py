@@ -107,14 +107,16 @@ def _ancestors(parent: np.ndarray, i: int) -> np.ndarray:
 
 
 def split(plan: Plan, count: int) -> list[PartRange]:
-    """The ``count`` balanced parts of ``plan`` (module docstring), in traversal order.
-    MinwarpError when the plan has fewer samples than parts."""
+    """The ``count`` balanced parts of ``plan`` (module docstring), in traversal order. A plan of
+    fewer samples than parts leaves the last parts empty (``start == stop``: nothing to replay,
+    zero sums), so a farm job's part count need not know the plan."""
     n_s = plan.n_samples
     count = int(count)
     if count < 1:
         raise MinwarpError(f"{count} parts: need at least 1")
     if count > n_s:
-        raise MinwarpError(f"{count} parts of a plan of {n_s} samples: at most {n_s}")
+        empty = [PartRange(k + 1, count, n_s, n_s, np.zeros(0, np.int64), 0.0) for k in range(n_s, count)]
+        return [dataclasses.replace(p, count=count) for p in split(plan, n_s)] + empty
     parent = np.asarray(plan.parent, np.int64)
     cost = step_costs(plan)
     prefix = np.concatenate([[0.0], np.cumsum(cost)])
@@ -250,9 +252,10 @@ def describe(parts: list[PartRange], plan: Plan) -> str:
     """One line: the parts' costs against the ideal."""
     b = balance(plan, parts)
     ideal = b["whole"] / len(parts)
+    empty = sum(1 for p in parts if p.start == p.stop)
     return (f"{len(parts)} parts of {plan.n_samples} samples: cost {min(b['costs']):.1f}-{max(b['costs']):.1f} "
             f"warps (ideal {ideal:.1f}), longest {b['imbalance']:.3f}x the ideal, paths add "
-            f"{100 * (b['overhead'] - 1):.2f} %")
+            f"{100 * (b['overhead'] - 1):.2f} %" + (f"; {empty} parts empty (fewer samples than parts)" if empty else ""))
 
 
 __all__ = ["PartRange", "parse_part", "step_costs", "split", "balance", "restrict", "prefix", "part_plan",

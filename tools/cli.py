@@ -476,6 +476,8 @@ def cmd_farm(args) -> int:
     frames = parse_frames(args.frames)
     if args.chunk < 1:
         raise MinwarpError(f"--chunk {args.chunk}: must be >= 1")
+    if args.parts < 1:
+        raise MinwarpError(f"--parts {args.parts}: must be >= 1")
     replay_flags = {"--backend": 1, "--progressive": 1}
     bake_args, replay_args, extra = [], [], list(args.extra)
     while extra:
@@ -500,7 +502,8 @@ def cmd_farm(args) -> int:
         raise MinwarpError(f"{args.scene}: no such file")
     out_dir = args.out_dir or args.output.parent / "out"
     template = openjd.job_template(args.scene, frames, out_dir, bake_args, replay_args, chunk=args.chunk,
-                                   name=args.name, template_dir=args.output if args.bundle else args.output.parent)
+                                   name=args.name, template_dir=args.output if args.bundle else args.output.parent,
+                                   parts=args.parts)
     openjd.check(template)
     given = openjd.missing_parameters(template, args.scene, out_dir)
     if args.bundle:
@@ -508,8 +511,11 @@ def cmd_farm(args) -> int:
         _say(f"wrote the Deadline Cloud job bundle {args.output}: " + ", ".join(f.name for f in files))
     else:
         openjd.write_template(_output_path(args.output, (".yaml", ".yml")), template)
+        steps = ", ".join(s["name"] for s in template["steps"])
+        last = template["steps"][-1]["name"]
         _say(f"wrote {args.output}: {len(frames)} frames in {-(-len(frames) // args.chunk)} tasks per step "
-             f"(Bake, Replay); run it with: openjd run {args.output} --step Replay --run-dependencies"
+             f"({steps}" + (f"; Replay: {args.parts} parts per frame" if args.parts > 1 else "")
+             + f"); run it with: openjd run {args.output} --step {last} --run-dependencies"
              + "".join(f" -p {k}={v}" for k, v in given.items())
              + (" --extensions TASK_CHUNKING" if args.chunk > 1 else ""))
     return 0
@@ -856,6 +862,8 @@ def _parser() -> argparse.ArgumentParser:
     tpl.add_argument("scene", type=Path, metavar="SCENE", help="USD stage")
     tpl.add_argument("--frames", required=True, metavar="RANGE", help="frames, e.g. 1001-1100x2 or 1001:1100x2")
     tpl.add_argument("--chunk", type=int, default=1, help="frames per task (default 1; > 1 uses TASK_CHUNKING)")
+    tpl.add_argument("--parts", type=int, default=1, metavar="N",
+                     help="replay each frame as N parts on N tasks (replay --part), then a Merge step (default 1)")
     tpl.add_argument("--out-dir", type=Path, default=None, metavar="DIR",
                      help="the job's output folder: DIR/plans/NAME.####.usdc and DIR/NAME.####.exr (default: out/ beside -o)")
     tpl.add_argument("--name", default=None, help="file name stem of plans and images (default: the scene's)")

@@ -73,10 +73,12 @@ def test_parts_are_balanced_by_warps_not_by_steps(shot):
     assert max(b["costs"]) <= naive_max + 1e-9
 
 
-def test_more_parts_than_samples_is_an_error(shot):
+def test_more_parts_than_samples_leaves_the_last_parts_empty(shot):
     _, _, plan = shot
-    with pytest.raises(MinwarpError, match="at most"):
-        gp.split(plan, plan.n_samples + 1)
+    n = plan.n_samples
+    parts = gp.split(plan, n + 2)
+    assert [p.stop - p.start for p in parts] == [1] * n + [0, 0]
+    assert all(p.count == n + 2 for p in parts) and [p.index for p in parts] == list(range(1, n + 3))
     for bad in ("0/3", "4/3", "2", "a/b", "1/0"):
         with pytest.raises(MinwarpError, match="--part"):
             gp.parse_part(bad)

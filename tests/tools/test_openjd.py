@@ -128,3 +128,41 @@ def test_a_cancel_stops_the_job_and_leaves_nothing_half_written(tmp_path):
     written = sorted(p.name for p in (tmp_path / "out").rglob("*") if p.is_file())
     assert not [n for n in written if ".tmp-" in n], written
     assert "shot.0005.exr" not in written
+
+
+def test_a_template_with_parts_replays_frame_by_part_then_merges(tmp_path):
+    from openjd.model import decode_job_template
+
+    _, job = _template(tmp_path, "1-3", "--parts", "3", "--chunk", "2")
+    data = yaml.safe_load(job.read_text())
+    decode_job_template(template=data, supported_extensions=["TASK_CHUNKING"])
+    bake, replay, merge = data["steps"]
+    assert [s["name"] for s in data["steps"]] == ["Bake", "Replay", "Merge"]
+    params = replay["parameterSpace"]["taskParameterDefinitions"]
+    assert [(p["name"], p["type"]) for p in params] == [("Frame", "INT"), ("Part", "INT")]  # one task per (frame, part)
+    assert params[1]["range"] == "1-3"
+    args = replay["script"]["actions"]["onRun"]["args"]
+    assert args[args.index("--part") + 1] == "{{Task.Param.Part}}/3"
+    assert merge["dependencies"] == [{"dependsOn": "Replay"}]
+    assert merge["parameterSpace"]["taskParameterDefinitions"][0]["type"] == "CHUNK[INT]"
+    margs = merge["script"]["actions"]["onRun"]["args"]
+    assert [a for a in margs if ".part" in a] == [f"{{{{Param.OutputDir}}}}/parts/shot.####.part{i}.exr"
+                                                 for i in (1, 2, 3)]
+
+
+@pytest.mark.slow
+def test_openjd_runs_a_job_of_parts_like_plain_replays(tmp_path):
+    scene, job = _template(tmp_path, "2-3", "--parts", "2")
+    exe = shutil.which("openjd") or str(Path(sys.executable).with_name("openjd"))
+    proc = subprocess.run([exe, "run", str(job), "--step", "Merge", "--run-dependencies"], capture_output=True,
+                          text=True, timeout=900, env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert proc.returncode == 0, (proc.stdout + proc.stderr)[-3000:]
+    out = tmp_path / "out"
+    assert sorted(p.name for p in (out / "parts").iterdir()) == [
+        "shot.0002.part1.exr", "shot.0002.part2.exr", "shot.0003.part1.exr", "shot.0003.part2.exr"]
+    for f in (2, 3):
+        assert main(["replay", str(out / "plans" / f"shot.{f:04d}.usdc"), "--backend", "cpu", "--tolerance", "0",
+                     "-q", "-o", str(tmp_path / f"plain.{f}.exr")]) == 0
+        merged, plain = read_rgba(out / f"shot.{f:04d}.exr"), read_rgba(tmp_path / f"plain.{f}.exr")
+        assert np.abs(plain).max() > 0
+        np.testing.assert_allclose(merged, plain, rtol=0, atol=1e-5)

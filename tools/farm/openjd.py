@@ -10,7 +10,15 @@ of two steps over the range, which ``openjd run`` runs locally and AWS Deadline 
             --frames ... -o OUT/NAME.####.exr`` — the warp, where a GPU pays (a farm can send it
             to GPU hosts with host requirements).
 
-Both run with ``--progress openjd --skip-existing``: the tasks report ``openjd_progress`` /
+With ``--parts N`` (N >= 2), one heavy frame is spread over N tasks (:mod:`tools.farm.parts`):
+
+``Replay``  per (frame, part): ``minwarp replay ... --part {{Task.Param.Part}}/N -o
+            OUT/parts/NAME.####.part<P>.exr`` — the partial sums of one part of the frame;
+``Merge``   depends on Replay; per frame or chunk: ``minwarp merge OUT/parts/NAME.####.part1.exr
+            ... partN.exr --frames ... -o OUT/NAME.####.exr`` — the frame's images, equal to a
+            plain replay with ``--tolerance 0`` within 1e-5 (parts replay the fixed plan).
+
+Every step runs with ``--progress openjd --skip-existing``: the tasks report ``openjd_progress`` /
 ``openjd_status`` lines, a re-queued task finishes what a killed one left, and a task whose frame
 fails exits non-zero (2 or 3), which fails the task and the job. A cancel sends SIGTERM: the
 command exits 143 and leaves nothing half-written (:mod:`tools.cli`).
@@ -55,9 +63,10 @@ def range_expression(frames) -> str:
 
 def job_template(scene: Path, frames, out_dir: Path, bake_args: list[str], replay_args: list[str],
                  chunk: int = 1, name: str | None = None, python: str | None = None,
-                 template_dir: Path = Path(".")) -> dict:
+                 template_dir: Path = Path("."), parts: int = 1) -> dict:
     """The job template (a dict, ready for YAML); see the module doc. PATH defaults are relative
-    to ``template_dir``, the folder the template is written to (OpenJD joins them to it)."""
+    to ``template_dir``, the folder the template is written to (OpenJD joins them to it).
+    ``parts`` >= 2: each frame replayed as that many parts, then merged."""
     name = name or Path(scene).stem.split(".")[0]
     task_param: dict = {"name": "Frame", "type": "INT", "range": "{{Param.Frames}}"}
     extensions: list[str] = []
@@ -69,10 +78,10 @@ def job_template(scene: Path, frames, out_dir: Path, bake_args: list[str], repla
     images = "{{Param.OutputDir}}/" + name + ".####.exr"
     farm = ["--frames", "{{Task.Param.Frame}}", "--progress", "openjd", "--skip-existing"]
 
-    def step(step_name: str, args: list[str], depends: str | None = None) -> dict:
+    def step(step_name: str, args: list[str], depends: str | None = None, params: list | None = None) -> dict:
         s = {
             "name": step_name,
-            "parameterSpace": {"taskParameterDefinitions": [dict(task_param)]},
+            "parameterSpace": {"taskParameterDefinitions": params or [dict(task_param)]},
             "script": {"actions": {"onRun": {
                 "command": "{{Param.Python}}",
                 "args": ["-m", "tools.cli", *args],
@@ -94,11 +103,18 @@ def job_template(scene: Path, frames, out_dir: Path, bake_args: list[str], repla
             {"name": "Python", "type": "STRING", "default": python or sys.executable,
              "description": "Python interpreter with minwarp installed"},
         ],
-        "steps": [
-            step("Bake", ["bake", "{{Param.SceneFile}}", *farm, *bake_args, "-o", plans]),
-            step("Replay", ["replay", plans, *farm, *replay_args, "-o", images], depends="Bake"),
-        ],
+        "steps": [step("Bake", ["bake", "{{Param.SceneFile}}", *farm, *bake_args, "-o", plans])],
     }
+    if parts < 2:
+        template["steps"].append(step("Replay", ["replay", plans, *farm, *replay_args, "-o", images], depends="Bake"))
+    else:
+        part_files = ["{{Param.OutputDir}}/parts/" + name + f".####.part{i}.exr" for i in range(1, parts + 1)]
+        template["steps"].append(step(
+            "Replay", ["replay", plans, *farm, *replay_args, "--part", "{{Task.Param.Part}}/" + str(parts),
+                       "-o", "{{Param.OutputDir}}/parts/" + name + ".####.part{{Task.Param.Part}}.exr"],
+            depends="Bake", params=[{"name": "Frame", "type": "INT", "range": "{{Param.Frames}}"},
+                                    {"name": "Part", "type": "INT", "range": f"1-{parts}"}]))
+        template["steps"].append(step("Merge", ["merge", *part_files, *farm, "-o", images], depends="Replay"))
     if extensions:
         template["extensions"] = extensions
     return template

@@ -65,7 +65,6 @@ def replay_part(plan_path, out_path, part: str, backend: str = "auto", progressi
     doc); returns (the file, the replay's stats)."""
     from flowschema import usd_io
     from gpu import parts as gp
-    from gpu.outputs import camera_matrices, write_partial
     from planner.progress import Progress
     from tools.bake import make_executor
 
@@ -83,6 +82,10 @@ def replay_part(plan_path, out_path, part: str, backend: str = "auto", progressi
     whole = gp.prefix(plan, progressive)
     ranges = gp.split(whole, count)
     rng = ranges[index - 1]
+    if rng.start == rng.stop:  # more parts than samples: this one adds nothing
+        log(f"part {index}/{count}: empty, {gp.describe(ranges, whole)}")
+        return _write(out, _zero_sums(ldi, whole), plan, plan_path, rng, whole, 0, ldi, "none", {}, 0.0, progressive,
+                      log)
     sub = gp.part_plan(whole, rng)
     log(f"part {index}/{count}: steps {rng.start}-{rng.stop - 1} of {whole.n_samples} through a root path of "
         f"{len(rng.path)}; {gp.describe(ranges, whole)}")
@@ -105,13 +108,33 @@ def replay_part(plan_path, out_path, part: str, backend: str = "auto", progressi
             release()
     progress.close()
     seconds = time.perf_counter() - t1
-    acc = got[0].crop(ldi.guard_band)
+    log(f"replay part {index}/{count}: {executor.name}, {sub.n_samples} samples ({len(rng.path)} on the root "
+        f"path), {stats.get('samples_warped', 0.0):.1f} samples warped | read {t1 - t0:.2f} s, replay {seconds:.2f} s")
+    return _write(out, got[0].crop(ldi.guard_band), plan, plan_path, rng, whole, sub.n_samples, ldi, executor.name,
+                  stats, seconds, progressive, log)
+
+
+def _zero_sums(ldi, plan):
+    """The accumulators of no sample (an empty part), of the frame inside the guard band."""
+    from gpu.executor import Accumulators
+
+    width, height = ldi.frame_size
+    n_o, n_c = plan.n_outputs, 3 if np.ndim(plan.aggregation[2]) == 2 else 1
+    return Accumulators(np.zeros((n_o, height, width, 3)), np.zeros((n_o, height, width, n_c)),
+                        np.zeros((n_o, height, width)), np.zeros((n_o, n_c)))
+
+
+def _write(out, acc, plan, plan_path, rng, whole, steps, ldi, backend, stats, seconds, progressive, log):
+    """The part file (module doc); returns (the file, stats)."""
+    from gpu import parts as gp
+    from gpu.outputs import camera_matrices, write_partial
+
     width, height = ldi.frame_size
     camera = camera_matrices(ldi.camera, width, height, ldi.guard_band)
     meta = {
         "contentId": plan_content_id(plan_path), "planDigest": gp.plan_digest(plan),
-        "part": index, "parts": count, "plan": str(plan_path), "backend": executor.name,
-        "samples": plan.n_samples, "steps": whole.n_samples, "partSteps": sub.n_samples,
+        "part": rng.index, "parts": rng.count, "plan": str(plan_path), "backend": backend,
+        "samples": plan.n_samples, "steps": whole.n_samples, "partSteps": steps,
         "aggregated": [rng.start, rng.stop], "pathSteps": int(len(rng.path)), "cost": rng.cost,
         "progressive": progressive, "guardBand": ldi.guard_band, "frame": float(ldi.frame),
         "camera": {k: np.asarray(v).tolist() for k, v in camera.items()},
@@ -119,9 +142,7 @@ def replay_part(plan_path, out_path, part: str, backend: str = "auto", progressi
         "replaySeconds": seconds,
     }
     write_partial(out, acc, plan.outputs, meta)
-    log(f"replay part {index}/{count}: {executor.name}, {sub.n_samples} samples ({len(rng.path)} on the root "
-        f"path), {stats.get('samples_warped', 0.0):.1f} samples warped | read {t1 - t0:.2f} s, replay "
-        f"{seconds:.2f} s | wrote {out}")
+    log(f"replay part {rng.index}/{rng.count}: wrote {out}")
     return out, stats
 
 
@@ -175,7 +196,7 @@ def merge(paths, out_path, log=print, frame=None) -> list[Path]:
         raise MinwarpError(f"{paths[0]}: a part of frame {m0['frame']:g}, not frame {float(frame):g}")
     images = acc.finalize(premultiplied=True)
     shot_frame = int(m0["frame"]) if float(m0["frame"]).is_integer() else None
-    backends = sorted({m["backend"] for m in metas})
+    backends = sorted({m["backend"] for m in metas if m["backend"] != "none"}) or ["none"]
     files = write_outputs(out_path, {s.name: images[o] for o, s in enumerate(outputs)}, outputs, premultiplied=True,
                           shot_frame=shot_frame, camera={k: np.asarray(v) for k, v in m0["camera"].items()},
                           metadata={
