@@ -476,8 +476,10 @@ def cmd_farm(args) -> int:
     frames = parse_frames(args.frames)
     if args.chunk < 1:
         raise MinwarpError(f"--chunk {args.chunk}: must be >= 1")
-    if args.parts < 1:
-        raise MinwarpError(f"--parts {args.parts}: must be >= 1")
+    if args.parts != "auto" and (not args.parts.isdigit() or int(args.parts) < 1):
+        raise MinwarpError(f"--parts {args.parts}: expected a whole number >= 1 or auto")
+    if not args.split_above > 0:
+        raise MinwarpError(f"--split-above {args.split_above}: must be > 0 seconds")
     replay_flags = {"--backend": 1, "--progressive": 1}
     bake_args, replay_args, extra = [], [], list(args.extra)
     while extra:
@@ -501,6 +503,20 @@ def cmd_farm(args) -> int:
     if not args.scene.is_file():
         raise MinwarpError(f"{args.scene}: no such file")
     out_dir = args.out_dir or args.output.parent / "out"
+    parts = 1 if args.parts == "auto" else int(args.parts)
+    if args.parts == "auto":  # a pre-plan of the first frame at low resolution (tools.farm.openjd)
+        res = next((bake_args[i + 1] for i, a in enumerate(bake_args[:-1]) if a == "--res"), None)
+        res = _resolution(res) if res else DEFAULT_RESOLUTION
+        try:
+            est = openjd.estimate_replay_seconds(args.scene, frames[0], bake_args, res)
+        except ValueError as err:
+            raise MinwarpError(f"farm template --parts auto: {err}") from None
+        parts = openjd.auto_parts(est["seconds"], args.split_above)
+        _log(f"minwarp: farm template: frame {frames[0]} is predicted to replay in {est['seconds']:.0f} s on the CPU "
+             f"(about {est['samples']:.0f} samples from a pre-plan of {est['pre_plan_samples']}); "
+             + (f"split into {parts} parts (--split-above {args.split_above:g} s)" if parts > 1
+                else f"not split (--split-above {args.split_above:g} s)"))
+    args.parts = parts
     template = openjd.job_template(args.scene, frames, out_dir, bake_args, replay_args, chunk=args.chunk,
                                    name=args.name, template_dir=args.output if args.bundle else args.output.parent,
                                    parts=args.parts)
@@ -862,8 +878,12 @@ def _parser() -> argparse.ArgumentParser:
     tpl.add_argument("scene", type=Path, metavar="SCENE", help="USD stage")
     tpl.add_argument("--frames", required=True, metavar="RANGE", help="frames, e.g. 1001-1100x2 or 1001:1100x2")
     tpl.add_argument("--chunk", type=int, default=1, help="frames per task (default 1; > 1 uses TASK_CHUNKING)")
-    tpl.add_argument("--parts", type=int, default=1, metavar="N",
-                     help="replay each frame as N parts on N tasks (replay --part), then a Merge step (default 1)")
+    tpl.add_argument("--parts", default="1", metavar="N|auto",
+                     help="replay each frame as N parts on N tasks (replay --part), then a Merge step; auto: split "
+                          "when a low-resolution pre-plan of the first frame predicts a replay above --split-above "
+                          "(default 1)")
+    tpl.add_argument("--split-above", type=float, default=600.0, metavar="SECONDS",
+                     help="--parts auto: split frames predicted to replay longer than this on the CPU (default 600)")
     tpl.add_argument("--out-dir", type=Path, default=None, metavar="DIR",
                      help="the job's output folder: DIR/plans/NAME.####.usdc and DIR/NAME.####.exr (default: out/ beside -o)")
     tpl.add_argument("--name", default=None, help="file name stem of plans and images (default: the scene's)")

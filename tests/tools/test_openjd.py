@@ -166,3 +166,22 @@ def test_openjd_runs_a_job_of_parts_like_plain_replays(tmp_path):
         merged, plain = read_rgba(out / f"shot.{f:04d}.exr"), read_rgba(tmp_path / f"plain.{f}.exr")
         assert np.abs(plain).max() > 0
         np.testing.assert_allclose(merged, plain, rtol=0, atol=1e-5)
+
+
+def test_parts_auto_splits_a_frame_whose_pre_plan_predicts_a_long_replay(tmp_path, capsys):
+    from tools.cli import _parser
+    from tools.farm import openjd
+
+    _, job = _template(tmp_path, "1-2", "--parts", "auto", "--split-above", "1e-6")
+    data = yaml.safe_load(job.read_text())
+    assert [s["name"] for s in data["steps"]] == ["Bake", "Replay", "Merge"]
+    assert data["steps"][1]["parameterSpace"]["taskParameterDefinitions"][1]["range"] == f"1-{openjd.MOST_PARTS}"
+    assert "predicted to replay" in capsys.readouterr().err
+    (tmp_path / "b").mkdir()
+    _, job = _template(tmp_path / "b", "1-2", "--parts", "auto", "--split-above", "1e9")
+    assert [s["name"] for s in yaml.safe_load(job.read_text())["steps"]] == ["Bake", "Replay"]
+    assert openjd.auto_parts(599.0) == 1 and openjd.auto_parts(1300.0) == 3 and openjd.auto_parts(1e9) == openjd.MOST_PARTS
+    tpl = _parser().parse_args(["farm", "template", "s.usda", "--frames", "1", "-o", "j.yaml"])
+    assert tpl.split_above == openjd.SPLIT_ABOVE_SECONDS  # the CLI's default (no import for --help) agrees
+    assert main(["farm", "template", "s.usda", "--frames", "1", "--parts", "two", "-o", str(tmp_path / "k.yaml")]) == 2
+    assert "--parts two" in capsys.readouterr().err

@@ -120,6 +120,75 @@ def job_template(scene: Path, frames, out_dir: Path, bake_args: list[str], repla
     return template
 
 
+#: ``--parts auto``: the predicted single-process CPU replay of a frame above which it is split
+#: (seconds, ``--split-above``), and the most parts it is split into
+SPLIT_ABOVE_SECONDS = 600.0
+MOST_PARTS = 16
+#: the pre-plan of ``--parts auto`` is baked at this fraction of the frame's width and height
+PRE_PLAN_SCALE = 0.125
+PRE_PLAN_MIN_WIDTH = 32
+
+
+def estimate_replay_seconds(scene: Path, frame: int, bake_args: list[str], resolution: tuple[int, int],
+                            log=None) -> dict:
+    """A cheap estimate of one frame's CPU replay (issue 14 item 3): bake ``frame`` at
+    :data:`PRE_PLAN_SCALE` of ``resolution`` with ``bake_args`` (its domain and the bounds of its
+    pre-plan), scale the sample count by ``scale^-n_d`` (the Eq. 2 bound of every dimension grows
+    with the image, so does the sample count per dimension; capped by ``--max-samples``) and the
+    searched pixels by ``scale^-2``, and price them with :func:`tools.bake.predict_replay_seconds`'s
+    cost model. ``{"seconds", "samples", "pre_plan_samples", "n_d"}``."""
+    import tempfile
+
+    from flowschema import usd_io
+    from gpu.executor import search_radius
+    from planner.plan import DEFAULT_MAX_SAMPLES, replay_work
+    from tools import bake as bk
+    from tools import cli
+
+    w, h = resolution
+    s = min(1.0, max(PRE_PLAN_SCALE, PRE_PLAN_MIN_WIDTH / max(w, 1)))
+    lo = (max(1, round(w * s)), max(1, round(h * s)))
+    args, rest = [], list(bake_args)
+    while rest:  # the frame's own resolution is replaced by the pre-plan's
+        a = rest.pop(0)
+        if a == "--res":
+            rest.pop(0) if rest else None
+        elif not a.startswith("--res="):
+            args.append(a)
+    with tempfile.TemporaryDirectory(prefix="minwarp-preplan-") as tmp:
+        out = Path(tmp) / "pre.usdc"
+        verbosity = cli.VERBOSITY  # the quiet bake must not silence the caller
+        try:
+            rc = cli.main(["bake", str(scene), "--frame", str(frame), *args, "--res", f"{lo[0]}x{lo[1]}", "-q",
+                           "-o", str(out)])
+        finally:
+            cli.VERBOSITY = verbosity
+        if rc != 0:
+            raise ValueError(f"the pre-plan of frame {frame} failed (exit {rc}); see the message above")
+        ldi, flow, plan, _ = usd_io.read_plan(out, ldi_fields="replay")
+    n_d = sum(1 for name in plan.domain.names if not name.startswith("view"))
+    budget = DEFAULT_MAX_SAMPLES
+    if "--max-samples" in args:
+        budget = int(args[args.index("--max-samples") + 1])
+    ratio = (w * h) / float(lo[0] * lo[1])
+    samples = min(float(budget), plan.n_samples * (1.0 / s) ** n_d)
+    _, searched = replay_work(plan, flow.n_layers, ldi.height, ldi.width)
+    searched_hi = searched * ratio * samples / max(plan.n_samples, 1)
+    per_searched = bk.CPU_NS_PER_SEARCHED_PIXEL + (2 * search_radius(plan.p) + 1) * bk.CPU_NS_PER_SEARCH_RADIUS
+    seconds = 1e-3 * samples * bk.CPU_MS_PER_STEP + 1e-9 * searched_hi * per_searched
+    return {"seconds": seconds, "samples": samples, "pre_plan_samples": plan.n_samples, "n_d": n_d}
+
+
+def auto_parts(predicted_seconds: float, split_above: float = SPLIT_ABOVE_SECONDS) -> int:
+    """Parts of a frame predicted to replay in ``predicted_seconds``: 1 up to ``split_above``, else
+    ``ceil(predicted / split_above)`` (at most :data:`MOST_PARTS`), so each part stays near it."""
+    import math
+
+    if not predicted_seconds > split_above:
+        return 1
+    return int(min(MOST_PARTS, math.ceil(predicted_seconds / split_above)))
+
+
 def _path_param(name: str, kind: str, flow: str, path: Path, folder: Path, description: str) -> dict:
     """A PATH job parameter; its default is ``path`` relative to the template's folder when it
     lies inside it (OpenJD joins defaults to that folder and refuses ones outside it), else none
