@@ -878,10 +878,10 @@ def _parser() -> argparse.ArgumentParser:
     tpl.add_argument("scene", type=Path, metavar="SCENE", help="USD stage")
     tpl.add_argument("--frames", required=True, metavar="RANGE", help="frames, e.g. 1001-1100x2 or 1001:1100x2")
     tpl.add_argument("--chunk", type=int, default=1, help="frames per task (default 1; > 1 uses TASK_CHUNKING)")
-    tpl.add_argument("--parts", default="1", metavar="N|auto",
-                     help="replay each frame as N parts on N tasks (replay --part), then a Merge step; auto: split "
-                          "when a low-resolution pre-plan of the first frame predicts a replay above --split-above "
-                          "(default 1)")
+    tpl.add_argument("--parts", default="auto", metavar="N|auto",
+                     help="replay each frame as N parts on N tasks (replay --part), then a Merge step; auto "
+                          "(default): split when a low-resolution pre-plan of the first frame predicts a replay "
+                          "above --split-above; 1: never")
     tpl.add_argument("--split-above", type=float, default=600.0, metavar="SECONDS",
                      help="--parts auto: split frames predicted to replay longer than this on the CPU (default 600)")
     tpl.add_argument("--out-dir", type=Path, default=None, metavar="DIR",

@@ -10,7 +10,10 @@ of two steps over the range, which ``openjd run`` runs locally and AWS Deadline 
             --frames ... -o OUT/NAME.####.exr`` — the warp, where a GPU pays (a farm can send it
             to GPU hosts with host requirements).
 
-With ``--parts N`` (N >= 2), one heavy frame is spread over N tasks (:mod:`tools.farm.parts`):
+A heavy frame is spread over N tasks (:mod:`tools.farm.parts`): with ``--parts N`` (N >= 2), or by
+default (``--parts auto``) when a low-resolution pre-plan of the range's first frame predicts a CPU
+replay above ``--split-above`` seconds (:func:`estimate_replay_seconds`, :func:`auto_parts`; the
+same N for every frame of the range):
 
 ``Replay``  per (frame, part): ``minwarp replay ... --part {{Task.Param.Part}}/N -o
             OUT/parts/NAME.####.part<P>.exr`` — the partial sums of one part of the frame;
