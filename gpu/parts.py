@@ -18,9 +18,11 @@ additions.
 the range, in traversal order; stack operations recomputed; tile clusters, update rows and
 levels kept), which the executors replay unchanged.
 
-**Balance.** The cost of a step is the fraction of the tiles it searches (its cluster update
-row over the plan's tiles: the executors' ``samples_warped``), the root's 1 (it is rendered
-and shaded in full); a part costs its range plus its root path. :func:`split` picks the N - 1
+**Balance.** The cost of a step, in full-frame warps, is the fraction of the tiles it searches
+(its cluster update row over the plan's tiles: the executors' ``samples_warped``; the root's 1,
+it is rendered and shaded in full) plus :data:`STEP_OVERHEAD`, what a step costs beyond its
+searched tiles (the flow requested around them, aggregation, the per-step passes); a part costs
+its range plus its root path. :func:`split` picks the N - 1
 cuts that minimise the most expensive part (bisection on the cap, greedy fill), so the longest
 part is within one root path of the ideal (whole + path overhead) / N.
 
@@ -42,11 +44,19 @@ from gpu import executor as ex
 from usd_plugin.errors import MinwarpError
 
 
+#: cost of a step beyond its searched tiles, in full-frame warps: a least-squares fit of the CPU
+#: executor's step times ``t = a + b f`` (f the searched fraction) gave a / b = 0.41 on garden
+#: albedo at 128² and 256² and 0.11 on bouncing cubes stereo 64² (2 loaded cores, December 2026);
+#: balancing by warps alone (0) left garden 256²'s part of 130 steps 1.3x slower than its part of
+#: 60 steps with the same warps
+STEP_OVERHEAD = 0.4
+
+
 @dataclass(frozen=True)
 class PartRange:
     """Part ``index`` (1-based) of ``count``: aggregates steps ``start:stop`` of the plan and
     warps through ``path`` (the ancestors of ``start``, root first, (m,) int64); ``cost`` in
-    warp steps (full-frame equivalents, see the module docstring)."""
+    full-frame warps (:func:`step_costs`)."""
 
     index: int
     count: int
@@ -72,9 +82,9 @@ def parse_part(text: str) -> tuple[int, int]:
     return i, n
 
 
-def step_costs(plan: Plan) -> np.ndarray:
-    """(n_s,) float64 cost of every step: the fraction of the plan's tiles it searches (1 for the
-    root and for a plan without tiling)."""
+def searched_fractions(plan: Plan) -> np.ndarray:
+    """(n_s,) float64: the fraction of the plan's tiles each step searches (1 for the root and for
+    a plan without tiling): the executors' ``samples_warped`` per step."""
     n_s = plan.n_samples
     cost = np.ones(n_s)
     clusters = np.asarray(plan.tile_clusters)
@@ -86,6 +96,12 @@ def step_costs(plan: Plan) -> np.ndarray:
             count = np.bincount(clusters[clusters >= 0].ravel(), minlength=upd.shape[1])[: upd.shape[1]]
             cost[1:] = (upd[1:].astype(np.float64) @ count) / clusters.size
     return cost
+
+
+def step_costs(plan: Plan) -> np.ndarray:
+    """(n_s,) float64 cost of every step in full-frame warps (module docstring):
+    :func:`searched_fractions` + :data:`STEP_OVERHEAD`."""
+    return searched_fractions(plan) + STEP_OVERHEAD
 
 
 def _path_costs(parent: np.ndarray, cost: np.ndarray) -> np.ndarray:
@@ -254,9 +270,9 @@ def describe(parts: list[PartRange], plan: Plan) -> str:
     ideal = b["whole"] / len(parts)
     empty = sum(1 for p in parts if p.start == p.stop)
     return (f"{len(parts)} parts of {plan.n_samples} samples: cost {min(b['costs']):.1f}-{max(b['costs']):.1f} "
-            f"warps (ideal {ideal:.1f}), longest {b['imbalance']:.3f}x the ideal, paths add "
+            f"full-frame warps (ideal {ideal:.1f}), longest {b['imbalance']:.3f}x the ideal, paths add "
             f"{100 * (b['overhead'] - 1):.2f} %" + (f"; {empty} parts empty (fewer samples than parts)" if empty else ""))
 
 
-__all__ = ["PartRange", "parse_part", "step_costs", "split", "balance", "restrict", "prefix", "part_plan",
+__all__ = ["PartRange", "parse_part", "searched_fractions", "step_costs", "STEP_OVERHEAD", "split", "balance", "restrict", "prefix", "part_plan",
            "plan_digest", "describe"]

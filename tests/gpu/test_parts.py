@@ -58,8 +58,10 @@ def test_parts_cover_every_step_once_through_their_root_paths(shot, count):
 
 def test_parts_are_balanced_by_warps_not_by_steps(shot):
     _, _, plan = shot
+    frac = gp.searched_fractions(plan)
+    assert frac[0] == 1.0 and 0.0 <= frac[1:].min() < frac[1:].max() <= 1.0  # tiles skipped: steps differ
     cost = gp.step_costs(plan)
-    assert cost[0] == 1.0 and 0.0 <= cost[1:].min() < cost[1:].max() <= 1.0  # tiles skipped: steps differ
+    np.testing.assert_allclose(cost, frac + gp.STEP_OVERHEAD)
     parts = gp.split(plan, 4)
     b = gp.balance(plan, parts)
     worst_path = max(cost[p.path].sum() for p in parts)
