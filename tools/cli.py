@@ -426,6 +426,29 @@ def cmd_render(args) -> int:
     return 0
 
 
+def _estimate_frame(scene: Path, frame: int, bake_args: list[str], res: tuple[int, int]) -> dict:
+    """``farm template --parts auto``: bake ``frame`` at the pre-plan's resolution into a temporary
+    folder and estimate its full-resolution replay (:func:`tools.farm.openjd.estimate_replay_seconds`)."""
+    import tempfile
+
+    from tools.farm import openjd
+
+    global VERBOSITY
+    args, lo = openjd.pre_plan(bake_args, res)
+    budget = next((int(args[i + 1]) for i, a in enumerate(args[:-1]) if a == "--max-samples"), None)
+    with tempfile.TemporaryDirectory(prefix="minwarp-preplan-") as tmp:
+        out = Path(tmp) / "pre.usdc"
+        verbosity = VERBOSITY  # the quiet bake must not silence this command
+        try:
+            rc = main(["bake", str(scene), "--frame", str(frame), *args, "--res", f"{lo[0]}x{lo[1]}", "-q",
+                       "-o", str(out)])
+        finally:
+            VERBOSITY = verbosity
+        if rc != 0:
+            raise MinwarpError(f"farm template --parts auto: the pre-plan of frame {frame} failed (exit {rc})")
+        return openjd.estimate_replay_seconds(out, res, budget)
+
+
 def _depth_range(depth) -> list[float]:
     return [float(depth.min()), float(depth.max())] if depth.size else [0.0, 0.0]
 
@@ -507,10 +530,7 @@ def cmd_farm(args) -> int:
     if args.parts == "auto":  # a pre-plan of the first frame at low resolution (tools.farm.openjd)
         res = next((bake_args[i + 1] for i, a in enumerate(bake_args[:-1]) if a == "--res"), None)
         res = _resolution(res) if res else DEFAULT_RESOLUTION
-        try:
-            est = openjd.estimate_replay_seconds(args.scene, frames[0], bake_args, res)
-        except ValueError as err:
-            raise MinwarpError(f"farm template --parts auto: {err}") from None
+        est = _estimate_frame(args.scene, frames[0], bake_args, res)
         parts = openjd.auto_parts(est["seconds"], args.split_above)
         _log(f"minwarp: farm template: frame {frames[0]} is predicted to replay in {est['seconds']:.0f} s on the CPU "
              f"(about {est['samples']:.0f} samples from a pre-plan of {est['pre_plan_samples']}); "

@@ -12,7 +12,7 @@ of two steps over the range, which ``openjd run`` runs locally and AWS Deadline 
 
 A heavy frame is spread over N tasks (:mod:`tools.farm.parts`): with ``--parts N`` (N >= 2), or by
 default (``--parts auto``) when a low-resolution pre-plan of the range's first frame predicts a CPU
-replay above ``--split-above`` seconds (:func:`estimate_replay_seconds`, :func:`auto_parts`; the
+replay above ``--split-above`` seconds (:func:`pre_plan`, :func:`estimate_replay_seconds`, :func:`auto_parts`; the
 same N for every frame of the range):
 
 ``Replay``  per (frame, part): ``minwarp replay ... --part {{Task.Param.Part}}/N -o
@@ -132,51 +132,43 @@ PRE_PLAN_SCALE = 0.125
 PRE_PLAN_MIN_WIDTH = 32
 
 
-def estimate_replay_seconds(scene: Path, frame: int, bake_args: list[str], resolution: tuple[int, int],
-                            log=None) -> dict:
-    """A cheap estimate of one frame's CPU replay (issue 14 item 3): bake ``frame`` at
-    :data:`PRE_PLAN_SCALE` of ``resolution`` with ``bake_args`` (its domain and the bounds of its
-    pre-plan), scale the sample count by ``scale^-n_d`` (the Eq. 2 bound of every dimension grows
-    with the image, so does the sample count per dimension; capped by ``--max-samples``) and the
-    searched pixels by ``scale^-2``, and price them with :func:`tools.bake.predict_replay_seconds`'s
-    cost model. ``{"seconds", "samples", "pre_plan_samples", "n_d"}``."""
-    import tempfile
-
-    from flowschema import usd_io
-    from gpu.executor import search_radius
-    from planner.plan import DEFAULT_MAX_SAMPLES, replay_work
-    from tools import bake as bk
-    from tools import cli
-
+def pre_plan(bake_args: list[str], resolution: tuple[int, int]) -> tuple[list[str], tuple[int, int]]:
+    """The bake flags and resolution of the pre-plan of ``--parts auto``: ``bake_args`` without
+    ``--res``, and :data:`PRE_PLAN_SCALE` of ``resolution`` (at least :data:`PRE_PLAN_MIN_WIDTH`
+    wide, at most the frame)."""
     w, h = resolution
     s = min(1.0, max(PRE_PLAN_SCALE, PRE_PLAN_MIN_WIDTH / max(w, 1)))
-    lo = (max(1, round(w * s)), max(1, round(h * s)))
     args, rest = [], list(bake_args)
-    while rest:  # the frame's own resolution is replaced by the pre-plan's
+    while rest:
         a = rest.pop(0)
         if a == "--res":
             rest.pop(0) if rest else None
         elif not a.startswith("--res="):
             args.append(a)
-    with tempfile.TemporaryDirectory(prefix="minwarp-preplan-") as tmp:
-        out = Path(tmp) / "pre.usdc"
-        verbosity = cli.VERBOSITY  # the quiet bake must not silence the caller
-        try:
-            rc = cli.main(["bake", str(scene), "--frame", str(frame), *args, "--res", f"{lo[0]}x{lo[1]}", "-q",
-                           "-o", str(out)])
-        finally:
-            cli.VERBOSITY = verbosity
-        if rc != 0:
-            raise ValueError(f"the pre-plan of frame {frame} failed (exit {rc}); see the message above")
-        ldi, flow, plan, _ = usd_io.read_plan(out, ldi_fields="replay")
+    return args, (max(1, round(w * s)), max(1, round(h * s)))
+
+
+def estimate_replay_seconds(pre_plan_path, resolution: tuple[int, int], max_samples: int | None = None) -> dict:
+    """A cheap estimate of one frame's CPU replay (issue 14 item 3) from its pre-plan (the frame
+    baked at a low resolution, :func:`pre_plan`): the sample count scaled by ``scale^-n_d`` (the
+    Eq. 2 bound of every dimension grows with the image, so does the sample count per dimension;
+    capped by ``max_samples``, default the planner's budget) and the searched pixels by
+    ``scale^-2``, priced with :func:`tools.bake.predict_replay_seconds`'s cost model.
+    ``{"seconds", "samples", "pre_plan_samples", "n_d"}``."""
+    from flowschema import usd_io
+    from gpu.executor import search_radius
+    from planner.plan import DEFAULT_MAX_SAMPLES, replay_work
+    from tools import bake as bk
+
+    ldi, flow, plan, _ = usd_io.read_plan(pre_plan_path, ldi_fields="replay")
+    lo_w, lo_h = ldi.frame_size
+    w, h = resolution
+    s = lo_w / float(w)
     n_d = sum(1 for name in plan.domain.names if not name.startswith("view"))
-    budget = DEFAULT_MAX_SAMPLES
-    if "--max-samples" in args:
-        budget = int(args[args.index("--max-samples") + 1])
-    ratio = (w * h) / float(lo[0] * lo[1])
+    budget = DEFAULT_MAX_SAMPLES if max_samples is None else int(max_samples)
     samples = min(float(budget), plan.n_samples * (1.0 / s) ** n_d)
     _, searched = replay_work(plan, flow.n_layers, ldi.height, ldi.width)
-    searched_hi = searched * ratio * samples / max(plan.n_samples, 1)
+    searched_hi = searched * (w * h) / float(lo_w * lo_h) * samples / max(plan.n_samples, 1)
     per_searched = bk.CPU_NS_PER_SEARCHED_PIXEL + (2 * search_radius(plan.p) + 1) * bk.CPU_NS_PER_SEARCH_RADIUS
     seconds = 1e-3 * samples * bk.CPU_MS_PER_STEP + 1e-9 * searched_hi * per_searched
     return {"seconds": seconds, "samples": samples, "pre_plan_samples": plan.n_samples, "n_d": n_d}
