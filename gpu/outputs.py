@@ -62,6 +62,12 @@ Pixels and metadata
     values are JSON-encoded). PNG previews show the image over black: ``srgb(rgb * a)`` for
     straight input, ``srgb(rgb)`` for premultiplied, 8-bit, clamped.
 
+Part files
+    :func:`write_partial` / :func:`read_partial`: one part of a frame replayed across nodes
+    (``minwarp replay --part I/N``, :mod:`gpu.parts`, :mod:`tools.farm.parts`): the executors'
+    un-normalised sums (:class:`gpu.executor.Accumulators`) as a float32 multi-part EXR, which
+    ``minwarp merge`` adds up and writes in the layout above.
+
 Atomicity
     All files of one call are committed together by :func:`flowschema.atomic.commit`: each is
     written under a hidden temporary name beside its target, checked (non-empty, synced: a full
