@@ -406,7 +406,21 @@ def cmd_replay(args) -> int:
 
     out = _output_path(args.output, (".exr",))
     probe_layer(args.plan)
+    if args.part is not None:  # one part of the frame, for minwarp merge (tools.farm.parts)
+        from tools.farm.parts import replay_part
+
+        replay_part(args.plan, out, args.part, args.backend, args.progressive, log=_log, frame=args.frame,
+                    tolerance=args.replay_tolerance)
+        return 0
     replay(args.plan, out, args.backend, args.progressive, log=_log, tolerance=args.replay_tolerance, frame=args.frame)
+    return 0
+
+
+def cmd_merge(args) -> int:
+    """Sum the parts of a frame (replay --part I/N) into the outputs replay writes (tools.farm.parts)."""
+    from tools.farm.parts import merge
+
+    merge(args.parts, _output_path(args.output, (".exr",)), log=_log, frame=args.frame)
     return 0
 
 
@@ -431,6 +445,29 @@ def cmd_render(args) -> int:
     replay(plan_path, out, args.backend, args.progressive, log=_log)  # the plan's tolerance
     _log(f"render: {out} in {time.perf_counter() - t:.2f} s")
     return 0
+
+
+def _estimate_frame(scene: Path, frame: int, bake_args: list[str], res: tuple[int, int]) -> dict:
+    """``farm template --parts auto``: bake ``frame`` at the pre-plan's resolution into a temporary
+    folder and estimate its full-resolution replay (:func:`tools.farm.openjd.estimate_replay_seconds`)."""
+    import tempfile
+
+    from tools.farm import openjd
+
+    global VERBOSITY
+    args, lo = openjd.pre_plan(bake_args, res)
+    budget = next((int(args[i + 1]) for i, a in enumerate(args[:-1]) if a == "--max-samples"), None)
+    with tempfile.TemporaryDirectory(prefix="minwarp-preplan-") as tmp:
+        out = Path(tmp) / "pre.usdc"
+        verbosity = VERBOSITY  # the quiet bake must not silence this command
+        try:
+            rc = main(["bake", str(scene), "--frame", str(frame), *args, "--res", f"{lo[0]}x{lo[1]}", "-q",
+                       "-o", str(out)])
+        finally:
+            VERBOSITY = verbosity
+        if rc != 0:
+            raise MinwarpError(f"farm template --parts auto: the pre-plan of frame {frame} failed (exit {rc})")
+        return openjd.estimate_replay_seconds(out, res, budget)
 
 
 def _depth_range(depth) -> list[float]:
@@ -483,6 +520,10 @@ def cmd_farm(args) -> int:
     frames = parse_frames(args.frames)
     if args.chunk < 1:
         raise MinwarpError(f"--chunk {args.chunk}: must be >= 1")
+    if args.parts != "auto" and (not args.parts.isdigit() or int(args.parts) < 1):
+        raise MinwarpError(f"--parts {args.parts}: expected a whole number >= 1 or auto")
+    if not args.split_above > 0:
+        raise MinwarpError(f"--split-above {args.split_above}: must be > 0 seconds")
     replay_flags = {"--backend": 1, "--progressive": 1}
     bake_args, replay_args, extra = [], [], list(args.extra)
     while extra:
@@ -506,8 +547,20 @@ def cmd_farm(args) -> int:
     if not args.scene.is_file():
         raise MinwarpError(f"{args.scene}: no such file")
     out_dir = args.out_dir or args.output.parent / "out"
+    parts = 1 if args.parts == "auto" else int(args.parts)
+    if args.parts == "auto":  # a pre-plan of the first frame at low resolution (tools.farm.openjd)
+        res = next((bake_args[i + 1] for i, a in enumerate(bake_args[:-1]) if a == "--res"), None)
+        res = _resolution(res) if res else DEFAULT_RESOLUTION
+        est = _estimate_frame(args.scene, frames[0], bake_args, res)
+        parts = openjd.auto_parts(est["seconds"], args.split_above)
+        _log(f"minwarp: farm template: frame {frames[0]} is predicted to replay in {est['seconds']:.0f} s on the CPU "
+             f"(about {est['samples']:.0f} samples from a pre-plan of {est['pre_plan_samples']}); "
+             + (f"split into {parts} parts (--split-above {args.split_above:g} s)" if parts > 1
+                else f"not split (--split-above {args.split_above:g} s)"))
+    args.parts = parts
     template = openjd.job_template(args.scene, frames, out_dir, bake_args, replay_args, chunk=args.chunk,
-                                   name=args.name, template_dir=args.output if args.bundle else args.output.parent)
+                                   name=args.name, template_dir=args.output if args.bundle else args.output.parent,
+                                   parts=args.parts)
     openjd.check(template)
     given = openjd.missing_parameters(template, args.scene, out_dir)
     if args.bundle:
@@ -515,8 +568,11 @@ def cmd_farm(args) -> int:
         _say(f"wrote the Deadline Cloud job bundle {args.output}: " + ", ".join(f.name for f in files))
     else:
         openjd.write_template(_output_path(args.output, (".yaml", ".yml")), template)
+        steps = ", ".join(s["name"] for s in template["steps"])
+        last = template["steps"][-1]["name"]
         _say(f"wrote {args.output}: {len(frames)} frames in {-(-len(frames) // args.chunk)} tasks per step "
-             f"(Bake, Replay); run it with: openjd run {args.output} --step Replay --run-dependencies"
+             f"({steps}" + (f"; Replay: {args.parts} parts per frame" if args.parts > 1 else "")
+             + f"); run it with: openjd run {args.output} --step {last} --run-dependencies"
              + "".join(f" -p {k}={v}" for k, v in given.items())
              + (" --extensions TASK_CHUNKING" if args.chunk > 1 else ""))
     return 0
@@ -769,9 +825,19 @@ def _parser() -> argparse.ArgumentParser:
                         help="stop rule target on a plan with levels (default: the plan's; 0: every level)")
     _replay_args(replay)
     replay.add_argument("-o", "--output", type=Path, required=True, metavar="PATH", help="output image (.exr)")
+    replay.add_argument("--part", default=None, metavar="I/N",
+                        help="replay part I of N balanced parts of the plan into partial sums for minwarp merge "
+                             "(the fixed plan: --tolerance 0)")
     replay.add_argument("--frame", type=float, default=None, help=argparse.SUPPRESS)  # set per frame by --frames
     _farm_args(replay)
     replay.set_defaults(func=cmd_replay, verb="replay")
+
+    merge = sub.add_parser("merge", help="sum the parts of a frame (replay --part I/N) into its outputs")
+    merge.add_argument("parts", type=Path, nargs="+", metavar="PART", help="part files, all N of them (.exr)")
+    merge.add_argument("-o", "--output", type=Path, required=True, metavar="PATH", help="output image (.exr)")
+    merge.add_argument("--frame", type=float, default=None, help=argparse.SUPPRESS)  # set per frame by --frames
+    _farm_args(merge)
+    merge.set_defaults(func=cmd_merge, verb="merge")
 
     render = sub.add_parser("render", help="bake + replay: the main job")
     _shot_args(render)
@@ -871,6 +937,12 @@ def _parser() -> argparse.ArgumentParser:
     tpl.add_argument("scene", type=Path, metavar="SCENE", help="USD stage")
     tpl.add_argument("--frames", required=True, metavar="RANGE", help="frames, e.g. 1001-1100x2 or 1001:1100x2")
     tpl.add_argument("--chunk", type=int, default=1, help="frames per task (default 1; > 1 uses TASK_CHUNKING)")
+    tpl.add_argument("--parts", default="auto", metavar="N|auto",
+                     help="replay each frame as N parts on N tasks (replay --part), then a Merge step; auto "
+                          "(default): split when a low-resolution pre-plan of the first frame predicts a replay "
+                          "above --split-above; 1: never")
+    tpl.add_argument("--split-above", type=float, default=600.0, metavar="SECONDS",
+                     help="--parts auto: split frames predicted to replay longer than this on the CPU (default 600)")
     tpl.add_argument("--out-dir", type=Path, default=None, metavar="DIR",
                      help="the job's output folder: DIR/plans/NAME.####.usdc and DIR/NAME.####.exr (default: out/ beside -o)")
     tpl.add_argument("--name", default=None, help="file name stem of plans and images (default: the scene's)")

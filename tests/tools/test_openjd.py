@@ -128,3 +128,60 @@ def test_a_cancel_stops_the_job_and_leaves_nothing_half_written(tmp_path):
     written = sorted(p.name for p in (tmp_path / "out").rglob("*") if p.is_file())
     assert not [n for n in written if ".tmp-" in n], written
     assert "shot.0005.exr" not in written
+
+
+def test_a_template_with_parts_replays_frame_by_part_then_merges(tmp_path):
+    from openjd.model import decode_job_template
+
+    _, job = _template(tmp_path, "1-3", "--parts", "3", "--chunk", "2")
+    data = yaml.safe_load(job.read_text())
+    decode_job_template(template=data, supported_extensions=["TASK_CHUNKING"])
+    bake, replay, merge = data["steps"]
+    assert [s["name"] for s in data["steps"]] == ["Bake", "Replay", "Merge"]
+    params = replay["parameterSpace"]["taskParameterDefinitions"]
+    assert [(p["name"], p["type"]) for p in params] == [("Frame", "INT"), ("Part", "INT")]  # one task per (frame, part)
+    assert params[1]["range"] == "1-3"
+    args = replay["script"]["actions"]["onRun"]["args"]
+    assert args[args.index("--part") + 1] == "{{Task.Param.Part}}/3"
+    assert merge["dependencies"] == [{"dependsOn": "Replay"}]
+    assert merge["parameterSpace"]["taskParameterDefinitions"][0]["type"] == "CHUNK[INT]"
+    margs = merge["script"]["actions"]["onRun"]["args"]
+    assert [a for a in margs if ".part" in a] == [f"{{{{Param.OutputDir}}}}/parts/shot.####.part{i}.exr"
+                                                 for i in (1, 2, 3)]
+
+
+@pytest.mark.slow
+def test_openjd_runs_a_job_of_parts_like_plain_replays(tmp_path):
+    scene, job = _template(tmp_path, "2-3", "--parts", "2")
+    exe = shutil.which("openjd") or str(Path(sys.executable).with_name("openjd"))
+    proc = subprocess.run([exe, "run", str(job), "--step", "Merge", "--run-dependencies"], capture_output=True,
+                          text=True, timeout=900, env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert proc.returncode == 0, (proc.stdout + proc.stderr)[-3000:]
+    out = tmp_path / "out"
+    assert sorted(p.name for p in (out / "parts").iterdir()) == [
+        "shot.0002.part1.exr", "shot.0002.part2.exr", "shot.0003.part1.exr", "shot.0003.part2.exr"]
+    for f in (2, 3):
+        assert main(["replay", str(out / "plans" / f"shot.{f:04d}.usdc"), "--backend", "cpu", "--tolerance", "0",
+                     "-q", "-o", str(tmp_path / f"plain.{f}.exr")]) == 0
+        merged, plain = read_rgba(out / f"shot.{f:04d}.exr"), read_rgba(tmp_path / f"plain.{f}.exr")
+        assert np.abs(plain).max() > 0
+        np.testing.assert_allclose(merged, plain, rtol=0, atol=1e-5)
+
+
+def test_parts_auto_splits_a_frame_whose_pre_plan_predicts_a_long_replay(tmp_path, capsys):
+    from tools.cli import _parser
+    from tools.farm import openjd
+
+    _, job = _template(tmp_path, "1-2", "--parts", "auto", "--split-above", "1e-6")
+    data = yaml.safe_load(job.read_text())
+    assert [s["name"] for s in data["steps"]] == ["Bake", "Replay", "Merge"]
+    assert data["steps"][1]["parameterSpace"]["taskParameterDefinitions"][1]["range"] == f"1-{openjd.MOST_PARTS}"
+    assert "predicted to replay" in capsys.readouterr().err
+    (tmp_path / "b").mkdir()
+    _, job = _template(tmp_path / "b", "1-2", "--parts", "auto", "--split-above", "1e9")
+    assert [s["name"] for s in yaml.safe_load(job.read_text())["steps"]] == ["Bake", "Replay"]
+    assert openjd.auto_parts(599.0) == 1 and openjd.auto_parts(1300.0) == 3 and openjd.auto_parts(1e9) == openjd.MOST_PARTS
+    tpl = _parser().parse_args(["farm", "template", "s.usda", "--frames", "1", "-o", "j.yaml"])
+    assert tpl.split_above == openjd.SPLIT_ABOVE_SECONDS  # the CLI's default (no import for --help) agrees
+    assert main(["farm", "template", "s.usda", "--frames", "1", "--parts", "two", "-o", str(tmp_path / "k.yaml")]) == 2
+    assert "--parts two" in capsys.readouterr().err
