@@ -61,6 +61,16 @@ the tile pass is tested against (tests/gpu/test_warp.py).
 
 from __future__ import annotations
 
+import os as _os
+
+#: numba's OpenMP threads wait *passively* (sleep) between parallel regions unless the user chose
+#: otherwise. OpenMP's default spins at the barrier: a thread that finished its half of a region
+#: busy-waits on the core its sibling needs, and on a machine shared with other processes (2 cores
+#: here, a farm node) a step then cost up to twice its single-thread time (garden 512^2, 2 threads:
+#: 134 -> 75 ms per sample; mark_requests 6.7 -> 0.2 ms). Set before numba loads libgomp (at the
+#: first parallel kernel; every kernel module imports this one first).
+_os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 import dataclasses
 import math
 import time
