@@ -52,3 +52,32 @@ def test_table_lists_every_case_and_the_compile_times():
 def test_floor_is_a_copy_of_96_bytes_per_pixel():
     ms = scale.floor_ms_per_mp(1 << 16)
     assert math.isfinite(ms) and ms > 0
+
+
+def test_cases_parse_from_the_command_line_and_bad_ones_are_named():
+    cases = scale.parse_cases("garden:512x512:1, vehicle:64x48:2:5")
+    assert cases == [ScaleCase("garden", 512, 512, 1.0), ScaleCase("vehicle", 64, 48, 2.0, 5)]
+    for bad in ("garden:512:1", "garden:0x512:1", "garden:512x512", "garden:512x512:-1", ""):
+        with pytest.raises(ValueError, match="--cases"):
+            scale.parse_cases(bad)
+
+
+def test_stage_table_puts_the_base_row_after_the_new_one_with_the_speed_up():
+    new = {"label": "garden 512x512 p=1", "code": "new", "ms_per_sample": 20.0, "ms_per_mp_sample": 76.3,
+           "passes_ms": {"request": 5.0, "search": 10.0, "shade": 4.0, "aggregate": 1.0}}
+    base = {"label": "garden 512x512 p=1 (base)", "code": "base", "ms_per_sample": 50.0, "ms_per_mp_sample": 190.7,
+            "passes_ms": {"request": 10.0, "search": 30.0, "shade": 8.0, "aggregate": 2.0}}
+    text = "\n".join(scale.stage_lines([new, base, {"label": "x", "error": "exit 1: boom"}]))
+    assert "| garden 512x512 p=1 | 5.0 | 10.0 | 4.0 | 1.0 | 20.0 | 76.3 |  |" in text
+    assert "| garden 512x512 p=1 (base) | 10.0 | 30.0 | 8.0 | 2.0 | 50.0 | 190.7 | x2.50 (new over base: request x2.00, " \
+           "search x3.00, shade x2.00, aggregate x2.00) |" in text
+    assert "boom" not in text
+
+
+def test_children_do_not_inherit_the_wait_policy_that_gpu_cpu_set(monkeypatch):
+    monkeypatch.setattr(scale, "_USER_OMP_WAIT_POLICY", None)
+    monkeypatch.setenv("OMP_WAIT_POLICY", "PASSIVE")
+    assert "OMP_WAIT_POLICY" not in scale.child_env()
+    assert scale.child_env({"OMP_WAIT_POLICY": "ACTIVE"})["OMP_WAIT_POLICY"] == "ACTIVE"
+    monkeypatch.setattr(scale, "_USER_OMP_WAIT_POLICY", "PASSIVE")
+    assert scale.child_env()["OMP_WAIT_POLICY"] == "PASSIVE"

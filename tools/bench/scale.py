@@ -31,7 +31,14 @@ same folder (warm: loads it).
 The full bench runs :func:`full_cases` (every example shot at 512 x 512 with p = 1 and at
 1024 x 1024 with p = 2, and garden at 2048 x 1080 with p = 2); ``--quick`` runs none unless
 ``MINWARP_BENCH_SCALE=1`` (then :func:`quick_cases`). Run the section alone with
-``python -m tools.bench.scale [--quick] [--out DIR]``.
+``python -m tools.bench.scale [--quick] [--out DIR] [--cases garden:512x512:1,...]``.
+
+Before / after in one run: ``--against DIR`` (another checkout of minwarp, e.g. ``git worktree
+add /tmp/base main``) runs every case a second time, right after, with that checkout's code (a
+child started in DIR), and the tables list both rows and the per-stage times (request, search,
+shade, aggregate, ms per sample) side by side with the speed-up. The children get the caller's
+environment except ``OMP_WAIT_POLICY`` when only :mod:`gpu.cpu` set it (each checkout keeps its
+own default).
 """
 
 from __future__ import annotations
@@ -53,6 +60,10 @@ DEFAULT_STEPS = 48
 #: seconds a case may take in its child process
 CASE_TIMEOUT_S = 1800
 REPO = Path(__file__).resolve().parents[2]
+#: the user's OMP_WAIT_POLICY (importing gpu.cpu sets a default in this process's environment)
+_USER_OMP_WAIT_POLICY = os.environ.get("OMP_WAIT_POLICY")
+#: per-sample stages of the CPU executor's stats, in pass order
+STAGES = ("request", "search", "shade", "aggregate")
 
 
 @dataclass(frozen=True)
@@ -78,6 +89,26 @@ def full_cases() -> list[ScaleCase]:
 
 def quick_cases() -> list[ScaleCase]:
     return [ScaleCase("garden", 512, 512, 1.0, steps=24)]
+
+
+def parse_cases(text: str) -> list[ScaleCase]:
+    """``SHOT:WxH:P[:STEPS],...`` (``--cases``) as cases; ValueError names the bad item."""
+    cases = []
+    for item in filter(None, (t.strip() for t in text.split(","))):
+        parts = item.split(":")
+        try:
+            if len(parts) not in (3, 4):
+                raise ValueError
+            w, h = (int(v) for v in parts[1].lower().split("x"))
+            case = ScaleCase(parts[0], w, h, float(parts[2]), int(parts[3]) if len(parts) == 4 else DEFAULT_STEPS)
+            if w <= 0 or h <= 0 or case.p <= 0 or case.steps <= 0:
+                raise ValueError
+        except ValueError:
+            raise ValueError(f"--cases: {item!r} is not SHOT:WxH:P[:STEPS] with positive sizes, p and steps") from None
+        cases.append(case)
+    if not cases:
+        raise ValueError("--cases: no case given")
+    return cases
 
 
 def enabled(quick: bool) -> bool:
@@ -279,9 +310,17 @@ def _per_sample_ms(executor, ldi, model, plan, frac: float, stats: dict) -> tupl
     return fixed, total / n  # one sample, or timing noise larger than the samples' cost
 
 
-def _child(args: list[str], env: dict | None = None, timeout: float = CASE_TIMEOUT_S) -> dict:
-    done = subprocess.run([sys.executable, "-m", "tools.bench.scale", *args], cwd=REPO, capture_output=True,
-                          text=True, timeout=timeout, env={**os.environ, **(env or {})})
+def child_env(extra: dict | None = None) -> dict:
+    """The environment of a case's child: this one's, less an OMP_WAIT_POLICY the user did not set."""
+    env = {**os.environ, **(extra or {})}
+    if _USER_OMP_WAIT_POLICY is None and "OMP_WAIT_POLICY" not in (extra or {}):
+        env.pop("OMP_WAIT_POLICY", None)
+    return env
+
+
+def _child(args: list[str], env: dict | None = None, timeout: float = CASE_TIMEOUT_S, repo: Path = REPO) -> dict:
+    done = subprocess.run([sys.executable, "-m", "tools.bench.scale", *args], cwd=repo, capture_output=True,
+                          text=True, timeout=timeout, env=child_env(env))
     lines = [ln for ln in done.stdout.splitlines() if ln.startswith("{")]
     if done.returncode != 0 or not lines:
         tail = (done.stderr or done.stdout).strip().splitlines()[-1:] or ["no output"]
@@ -310,28 +349,59 @@ def _compile_probe() -> dict:
     return {"import_s": t_import, "compile_or_load_s": time.perf_counter() - t}
 
 
-def run(quick: bool, out: Path, log=print, cases: list[ScaleCase] | None = None) -> dict:
-    """The section: {"compile": ..., "rows": [...], "cases": [...]}, each case in a child."""
+def run(quick: bool, out: Path, log=print, cases: list[ScaleCase] | None = None, against: Path | None = None,
+        compile_probe: bool = True) -> dict:
+    """The section: {"compile": ..., "rows": [...]}, each case in a child; with ``against`` (a
+    checkout), every case again with that code right after (rows with ``code`` "base")."""
     cases = cases if cases is not None else (quick_cases() if quick else full_cases())
     t0 = time.perf_counter()
-    result = {"compile": compile_times(), "rows": []}
+    result = {"compile": compile_times() if compile_probe else {"cold": {"error": "not run"},
+                                                                "warm": {"error": "not run"}}, "rows": []}
+    if against is not None:
+        result["against"] = str(against)
     c = result["compile"]
-    log(f"bench: scale: numba cold {c['cold'].get('compile_or_load_s', float('nan')):.1f} s, warm "
-        f"{c['warm'].get('compile_or_load_s', float('nan')):.2f} s")
+    if compile_probe:
+        log(f"bench: scale: numba cold {c['cold'].get('compile_or_load_s', float('nan')):.1f} s, warm "
+            f"{c['warm'].get('compile_or_load_s', float('nan')):.2f} s")
     for case in cases:
-        row = _child(["--case", case.shot, f"{case.width}x{case.height}", str(case.p), str(case.steps),
-                      "--out", str(out)])
-        row.setdefault("label", case.label)
-        row["label"] = case.label
-        result["rows"].append(row)
-        if "error" in row:
-            log(f"bench: scale: {case.label}: {row['error']}")
-        else:
-            log(f"bench: scale: {case.label}: n_s {row['n_samples']}, {row['ms_per_mp_sample']:.1f} ms/MP-sample "
-                f"(floor {row['floor_ms_per_mp']:.1f}, x{row['ratio']:.1f}), optimum x{row['warp_over_optimum']:.2f}, "
-                f"peak {row['peak_rss_mib']:.0f} MiB ({row['peak_mib_per_mp']:.0f} MiB/MP)")
+        args = ["--case", case.shot, f"{case.width}x{case.height}", str(case.p), str(case.steps), "--out", str(out)]
+        runs = [("new", REPO)] + ([("base", Path(against))] if against is not None else [])
+        for code, repo in runs:
+            row = _child(args, repo=repo)
+            row["label"] = case.label if code == "new" or against is None else f"{case.label} (base)"
+            if against is not None:
+                row["code"] = code
+            result["rows"].append(row)
+            if "error" in row:
+                log(f"bench: scale: {row['label']}: {row['error']}")
+            else:
+                log(f"bench: scale: {row['label']}: n_s {row['n_samples']}, {row['ms_per_mp_sample']:.1f} ms/MP-sample "
+                    f"(floor {row['floor_ms_per_mp']:.1f}, x{row['ratio']:.1f}), optimum x{row['warp_over_optimum']:.2f}, "
+                    f"peak {row['peak_rss_mib']:.0f} MiB ({row['peak_mib_per_mp']:.0f} MiB/MP); per sample "
+                    + ", ".join(f"{k} {row['passes_ms'][k]:.1f}" for k in STAGES) + " ms")
     result["seconds"] = time.perf_counter() - t0
     return result
+
+
+def stage_lines(rows: list[dict]) -> list[str]:
+    """The per-stage table: ms per sample of each stage and in all; a "(base)" row is followed by
+    the speed-up of the row before it (the same case with the new code) over it."""
+    lines = ["| case | request | search | shade | aggregate | ms/sample | ms/MP-sample | speed-up |",
+             "|---|---|---|---|---|---|---|---|"]
+    prev = None
+    for r in rows:
+        if "error" in r or "passes_ms" not in r:
+            prev = None
+            continue
+        pm = r["passes_ms"]
+        speed = ""
+        if r.get("code") == "base" and prev is not None and prev.get("ms_per_sample"):
+            speed = f"x{r['ms_per_sample'] / prev['ms_per_sample']:.2f} (new over base: " + ", ".join(
+                f"{k} x{pm[k] / prev['passes_ms'][k]:.2f}" for k in STAGES if prev["passes_ms"].get(k)) + ")"
+        lines.append(f"| {r['label']} | " + " | ".join(f"{pm[k]:.1f}" for k in STAGES)
+                     + f" | {r['ms_per_sample']:.1f} | {r['ms_per_mp_sample']:.1f} | {speed} |")
+        prev = r if r.get("code") != "base" else None
+    return lines
 
 
 def markdown_lines(scale: dict) -> list[str]:
@@ -355,6 +425,9 @@ def markdown_lines(scale: dict) -> list[str]:
                      f"{r['warp_over_optimum']:.2f} | {r['tiles_searched']:.2f} | {r['requested']:.2f} | "
                      f"{r['peak_rss_mib']:.0f} | {r['peak_mib_per_mp']:.0f} | {r['state_mib']:.0f} | "
                      f"{r.get('replay_fixed_ms', float('nan')):.0f} |")
+    lines += ["", "Per sample and stage (ms, wall clock: request = mark + request + Jacobian, search, shade, "
+              "aggregate = flushes of tile slots); with `--against`, each case's base row follows it:", ""]
+    lines += stage_lines(scale["rows"])
     lines += ["", "Peak resident memory per stage (MiB; a thread samples /proc/self/statm every 5 ms; each stage's "
               "peak includes what earlier stages still hold, and the process's ~0.3-0.5 GiB of libraries), and the "
               "bytes the flow model and the LDI hold in memory:", "",
@@ -379,6 +452,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--render", nargs=3, metavar=("SHOT", "WxH", "P"),
                     help="one `minwarp render` (albedo, CPU) with seconds and peak RSS per stage, as JSON")
     ap.add_argument("--tile", type=int, default=16, help="tile size of --render's plan (default 16)")
+    ap.add_argument("--cases", metavar="SHOT:WxH:P[:STEPS],...",
+                    help=f"run these cases instead of the default set (steps default {DEFAULT_STEPS})")
+    ap.add_argument("--against", type=Path, metavar="DIR",
+                    help="another minwarp checkout: run every case with its code too, right after (before/after)")
+    ap.add_argument("--no-compile", action="store_true", help="skip the cold / warm compile probe")
     args = ap.parse_args(argv)
     if args.compile:
         print(json.dumps(_compile_probe()))
@@ -393,9 +471,19 @@ def main(argv: list[str] | None = None) -> int:
         w, h = (int(v) for v in res.split("x"))
         print(json.dumps(run_case(ScaleCase(shot, w, h, float(p), int(steps)), args.out)))
         return 0
+    try:
+        cases = parse_cases(args.cases) if args.cases else None
+    except ValueError as e:
+        ap.error(str(e))
+    if args.against is not None and not (args.against / "tools" / "bench" / "scale.py").is_file():
+        ap.error(f"--against: {args.against} is not a minwarp checkout (no tools/bench/scale.py)")
     import usd_plugin  # noqa: F401  (registers the schema before the children author stages)
+    import examples
 
-    result = run(args.quick, args.out)
+    unknown = sorted({c.shot for c in cases or []} - set(examples.SHOTS))
+    if unknown:
+        ap.error(f"--cases: unknown shot {unknown[0]!r} (one of {', '.join(sorted(examples.SHOTS))})")
+    result = run(args.quick, args.out, cases=cases, against=args.against, compile_probe=not args.no_compile)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "scale.json").write_text(json.dumps(result, indent=2))
     (args.out / "scale.md").write_text("\n".join(markdown_lines(result)[1:]) + "\n")
