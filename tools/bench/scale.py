@@ -355,8 +355,8 @@ def run(quick: bool, out: Path, log=print, cases: list[ScaleCase] | None = None,
     checkout), every case again with that code right after (rows with ``code`` "base")."""
     cases = cases if cases is not None else (quick_cases() if quick else full_cases())
     t0 = time.perf_counter()
-    result = {"compile": compile_times() if compile_probe else {"cold": {"error": "not run"},
-                                                                "warm": {"error": "not run"}}, "rows": []}
+    result = {"compile": compile_times() if compile_probe else {"measured": False, "cold": {}, "warm": {}},
+              "rows": []}
     if against is not None:
         result["against"] = str(against)
     c = result["compile"]
@@ -409,8 +409,10 @@ def markdown_lines(scale: dict) -> list[str]:
     c = scale["compile"]
     fmt = lambda d, k: f"{d[k]:.2f}" if k in d else d.get("error", "?")  # noqa: E731
     lines = ["", "## Scale: ms per megapixel-sample against the memory floor (CPU executor, albedo)", "",
-             f"Kernels: cold start (fresh NUMBA_CACHE_DIR) {fmt(c['cold'], 'compile_or_load_s')} s, warm "
-             f"{fmt(c['warm'], 'compile_or_load_s')} s (import {fmt(c['warm'], 'import_s')} s). Floor: best of "
+             (f"Kernels: cold start (fresh NUMBA_CACHE_DIR) {fmt(c['cold'], 'compile_or_load_s')} s, warm "
+              f"{fmt(c['warm'], 'compile_or_load_s')} s (import {fmt(c['warm'], 'import_s')} s). "
+              if c.get("measured", True) else "Kernels: compile time not measured (--no-compile). ")
+             + "Floor: best of "
              f"{FLOOR_REPEATS} single-thread copies of {FLOOR_BYTES_PER_PIXEL} B per frame pixel in the same process. "
              "Times: wall clock, all numba threads, the first `steps` samples of the traversal.", "",
              "| case | n_s | steps | ms/MP-sample | floor ms/MP | ratio | optimum ms/MP-sample | warp/optimum | "
