@@ -13,7 +13,7 @@ Conventions (DESIGN.md "Conventions"):
   flow is then linear in the lens sample (smooth for the RBF model, paper §4.3), where a
   square-to-disk map would put kinks into it. Samplers that need a square (the reference's
   stratification) go through :func:`concentric_disk` first. The focal plane is planar at
-  ``z = -focus_distance``.
+  ``z = -focus_distance`` (at infinity for a camera without one: views are then parallel).
 All maths here is float64.
 """
 
@@ -67,9 +67,14 @@ class ThinLensCamera:
 
     @property
     def focus_distance(self) -> float:
-        """Distance of the focal plane in scene units (``focal_length``-free fallback: 1)."""
+        """Distance of the focal plane (the views' zero-parallax plane) in scene units; ``inf``
+        where the camera has none (USD's ``focusDistance`` 0, unset): stereo and light-field
+        views are then parallel cameras converging at infinity. (The lens needs a focus
+        distance: :mod:`planner.effects` gives a camera without one no lens dimensions. Before,
+        the fallback was 1 scene unit: views converged 1 unit before the camera, and on a scene
+        25 units away every stereo pixel left the frame, a black image.)"""
         d = self.state.focus_distance
-        return d if d > 0.0 else 1.0
+        return d if d > 0.0 else np.inf
 
     def film_from_screen(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Screen pixels → film-plane coordinates (scene units)."""
@@ -113,9 +118,11 @@ class ThinLensCamera:
             origin = np.zeros_like(pinhole)
             direction = pinhole
         else:
-            focus = pinhole * (self.focus_distance / f)
-            origin = np.broadcast_to(self.lens_point(lens_u, lens_v, view_offset), focus.shape)
-            direction = focus - origin
+            origin = np.broadcast_to(self.lens_point(lens_u, lens_v, view_offset), pinhole.shape)
+            if np.isinf(self.focus_distance):  # converging at infinity: every ray parallel to the pinhole's
+                direction = pinhole
+            else:
+                direction = pinhole * (self.focus_distance / f) - origin
         direction = direction / np.linalg.norm(direction, axis=-1, keepdims=True)
         return np.ascontiguousarray(origin), direction
 
@@ -142,11 +149,16 @@ class ThinLensCamera:
         else:
             lens = self.lens_point(lens_u, lens_v, view_offset)
             d_f = self.focus_distance
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t = d_f / depth
-            q = lens + (p - lens) * t[..., None]
-            fx = f * q[..., 0] / d_f
-            fy = f * q[..., 1] / d_f
+            if np.isinf(d_f):  # the limit D -> inf of the expression below: a pinhole moved to the lens point
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    fx = f * (p[..., 0] - lens[..., 0]) / depth
+                    fy = f * (p[..., 1] - lens[..., 1]) / depth
+            else:
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    t = d_f / depth
+                q = lens + (p - lens) * t[..., None]
+                fx = f * q[..., 0] / d_f
+                fy = f * q[..., 1] / d_f
         sx, sy = self.screen_from_film(fx, fy)
         return np.stack([sx, sy, depth], axis=-1)
 
