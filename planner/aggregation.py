@@ -27,7 +27,8 @@ Weights are separable: ``A[i, o] ∝ base(s_i) · time_o(s_i) · view_u_o(s_i) �
 ``light_u, light_v``
     uniform over the light's parametrisation [-1, 1]².
 ``wavelength``
-    the RGB tint (mean (1, 1, 1) over a uniform wavelength).
+    the RGB tint: the CIE 1931 colour matching functions in linear Rec.709
+    (:func:`planner.spectral.wavelength_rgb`, mean (1, 1, 1) over a uniform wavelength).
 ``view_u, view_v``
     a tent around the output's view position (the centre 0 when the output has none: a
     ``single`` image of a stereo / light-field domain, or ``view_v`` of a stereo pair). Its

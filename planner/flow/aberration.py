@@ -54,13 +54,12 @@ def undistort(screen_xy: np.ndarray, width: int, height: int, wavelength, alpha=
 
 
 def wavelength_tint(wavelength) -> np.ndarray:
-    """(n, 3) linear RGB weight of wavelength samples in [-1, 1] (-1 blue, 0 green, +1 red).
+    """(n, 3) linear RGB weight of wavelength samples in [-1, 1] (-1 blue 400 nm, +1 red 700 nm).
 
-    Tent responses whose mean over a uniform wavelength is (1, 1, 1), so averaging all
-    wavelength samples of a white surface gives white.
+    The CIE 1931 response of the sample's wavelength in linear Rec.709, normalised so that its
+    mean over a uniform wavelength is (1, 1, 1): averaging all wavelength samples of a white
+    surface gives white (:func:`planner.spectral.wavelength_rgb`).
     """
-    w = np.atleast_1d(np.asarray(wavelength, np.float64))
-    red = 4.0 * np.clip(w, 0.0, None)
-    green = 2.0 * (1.0 - np.abs(w))
-    blue = 4.0 * np.clip(-w, 0.0, None)
-    return np.stack([red, green, blue], axis=-1)
+    from planner.spectral import wavelength_rgb
+
+    return wavelength_rgb(wavelength)

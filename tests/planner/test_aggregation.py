@@ -340,13 +340,15 @@ def test_wavelength_gives_rgb_weights_per_channel():
     _, a, agg = build("single", d, s)
     assert agg[2].shape[1] == 3
     red, green, blue = a[:, 0, 0], a[:, 0, 1], a[:, 0, 2]
-    assert np.all(red[s[:, 1] <= 0] == 0) and np.all(red[s[:, 1] > 0] > 0)
-    assert np.all(blue[s[:, 1] >= 0] == 0) and np.all(blue[s[:, 1] < 0] > 0)
-    assert np.all(green[np.abs(s[:, 1]) == 1] == 0) and np.all(green[np.abs(s[:, 1]) < 1] > 0)
-    # the green channel peaks at the centre wavelength; red grows toward +1
-    assert np.argmax(green) == np.flatnonzero(s[:, 1] == 0)[0]
-    r = red[(s[:, 0] == 0.5) & (s[:, 1] > 0)]
-    assert np.all(np.diff(r) > 0)
+    # CIE 1931 in Rec.709 (planner.spectral): red at the long end, blue at the short end, green between
+    long, short, mid = s[:, 1] >= 0.5, (s[:, 1] <= -0.5) & (s[:, 1] > -1), np.abs(s[:, 1]) <= 0.25
+    assert np.all(red[long] > green[long]) and np.all(blue[long] == 0)
+    assert np.all(blue[short] > red[short]) and np.all(blue[short] > green[short])
+    assert np.all(green[mid] > 0) and green[mid].sum() > 0.5
+    assert np.allclose(a[:, 0].sum(axis=0), 1.0)
+    # green peaks near the centre wavelength (555 nm), red at 600-630 nm (w 0.25-0.5)
+    assert abs(s[np.argmax(green), 1]) <= 0.25
+    assert 0.25 <= s[np.argmax(red), 1] <= 0.5
 
 
 def test_wavelength_with_stereo_keeps_the_eyes_apart():
@@ -360,7 +362,7 @@ def test_wavelength_with_stereo_keeps_the_eyes_apart():
 
 def test_wavelength_without_red_samples_is_a_clear_error():
     d = SampleDomain(("wavelength",))
-    s = np.linspace(-1, 0, 5)[:, None]
+    s = np.linspace(-0.5, 0, 5)[:, None]  # 475-550 nm: outside Rec.709, red clips to 0
     with pytest.raises(MinwarpError, match=r"red channel"):
         aggregation_matrix(s, d, parse_outputs("single", d))
 
