@@ -46,7 +46,7 @@ def make_item(source: GprimSource, path: str, object_id: int, world_from_local: 
     return MeshItem(
         prim_path=path, object_id=object_id, points=world, triangles=tris,
         face_index=source.face_index, corner_colors=cols, corner_uvs=uvs,
-        texture=app.texture, material_path=app.material_path,
+        texture=app.texture, material_path=app.material_path, dielectric=app.dielectric,
     )
 
 

@@ -28,10 +28,15 @@ from pxr import Sdf, Usd, UsdShade
 from .errors import SceneError
 from .geometry import Triangulation
 from .primvars import corner_values, find_primvar, uniform_corner_values
-from .snapshot import Texture
+from .snapshot import Dielectric, Texture
 from .textures import WRAP_MODES, TextureCache
 
 GREY = (0.18, 0.18, 0.18)  # UsdPreviewSurface's diffuseColor fallback, scene-linear
+PREVIEW_IOR = 1.5  # UsdPreviewSurface's inputs:ior fallback
+#: attribute of a Material (MinwarpDielectricAPI_1 in schema.usda) with its glass's Abbe number
+ABBE_ATTRIBUTE = "minwarp:abbeNumber"
+#: Abbe numbers accepted besides 0 (no dispersion): optical glasses lie within ~17-95
+ABBE_RANGE = (5.0, 200.0)
 _FALLBACK = "using the diffuseColor value, else displayColor"
 
 
@@ -43,6 +48,7 @@ class Appearance:
     corner_uvs: np.ndarray | None = None  # (M, 3, 2) float32
     texture: Texture | None = None
     material_path: str | None = None
+    dielectric: Dielectric | None = None
 
 
 @dataclass(frozen=True)
@@ -295,9 +301,44 @@ class MaterialReader:
         if tri is not None:
             colors, textured = self._subsets(prim, tri, corners, colors, textured, spec)
         colors.setflags(write=False)
+        glass = self.dielectric(prim.GetStage().GetPrimAtPath(mat_path)) if mat_path else None
         if textured is None:
-            return Appearance(colors, None, None, mat_path)
-        return Appearance(colors, textured[1], textured[0], mat_path)
+            return Appearance(colors, None, None, mat_path, glass)
+        return Appearance(colors, textured[1], textured[0], mat_path, glass)
+
+    def dielectric(self, material_prim: Usd.Prim) -> Dielectric | None:
+        """The :class:`Dielectric` of a Material prim: its UsdPreviewSurface has ``inputs:opacity``
+        < 1 and ``inputs:ior`` > 1 (fallback 1.5), its dispersion ``minwarp:abbeNumber`` (0 if
+        not authored). None for an opaque or non-preview surface. A value out of range is a
+        :class:`SceneError` naming the prim and attribute."""
+        material = UsdShade.Material(material_prim)
+        if not material:
+            return None
+        shader, _, _ = material.ComputeSurfaceSource()
+        if not shader or _shader_id(shader) != "UsdPreviewSurface":
+            return None
+        where = shader.GetPath()
+        opacity = _number(shader.GetInput("opacity"), 1.0, f"{where}.inputs:opacity")
+        if not 0.0 <= opacity <= 1.0:
+            raise SceneError(f"{where}.inputs:opacity = {opacity:g}: must be in [0, 1]")
+        ior = _number(shader.GetInput("ior"), PREVIEW_IOR, f"{where}.inputs:ior")
+        if not ior >= 1.0:
+            raise SceneError(f"{where}.inputs:ior = {ior:g}: an index of refraction must be >= 1")
+        attr = material_prim.GetAttribute(ABBE_ATTRIBUTE)
+        abbe = 0.0
+        if attr and attr.HasAuthoredValue():
+            value = attr.Get(self._time)
+            try:
+                abbe = float(value)
+            except (TypeError, ValueError):
+                raise SceneError(f"{material_prim.GetPath()}.{ABBE_ATTRIBUTE} = {value!r}: must be a number") from None
+            lo, hi = ABBE_RANGE
+            if not (abbe == 0.0 or lo <= abbe <= hi):
+                raise SceneError(f"{material_prim.GetPath()}.{ABBE_ATTRIBUTE} = {abbe:g}: must be 0 (no dispersion) "
+                                 f"or in [{lo:g}, {hi:g}]")
+        if opacity >= 1.0 or ior <= 1.0:
+            return None
+        return Dielectric(str(material_prim.GetPath()), ior, abbe)
 
     def _subsets(self, prim, tri, corners, colors, textured, base_spec):
         """Per-face colours from GeomSubset material bindings (family ``materialBind``)."""
@@ -322,6 +363,20 @@ class MaterialReader:
             self._warn(f"{prim.GetPath()}: GeomSubsets bind different materials; textures are "
                        "replaced by their mean colour")
         return colors, textured if keep_texture else None
+
+
+def _number(inp: UsdShade.Input, fallback: float, where: str) -> float:
+    """A float input's value (``fallback`` if unauthored); SceneError naming ``where`` if not finite."""
+    value = _value(inp) if inp else None
+    if value is None:
+        return float(fallback)
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        raise SceneError(f"{where} = {value!r}: must be a number") from None
+    if not np.isfinite(out):
+        raise SceneError(f"{where} = {out}: must be finite")
+    return out
 
 
 def _apply_transform(uv: np.ndarray, transform) -> np.ndarray:

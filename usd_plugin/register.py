@@ -28,6 +28,7 @@ PLUGIN_NAME = "minwarp"
 PLAN_TYPE = "MinwarpPlan_1"
 FLOW_TYPE = "MinwarpFlowModel_1"
 LDI_LAYER_API = "MinwarpLdiLayerAPI_1"
+DIELECTRIC_API = "MinwarpDielectricAPI_1"  # on a UsdShade Material: minwarp:abbeNumber (caustics)
 LDI_LAYER_PREFIX = "minwarp:ldiLayer"
 SCHEMA_VERSION = 1
 """Newest ``minwarp:schemaVersion`` this code reads and the one it writes."""

@@ -79,6 +79,19 @@ class Texture:
 
 
 @dataclass(frozen=True)
+class Dielectric:
+    """A glass-like material (paper §4.2.3): UsdPreviewSurface ``opacity`` < 1 with ``ior``.
+
+    ``ior`` is the index of refraction n_d at 587.56 nm; ``abbe`` the Abbe number V_d of its
+    dispersion (``minwarp:abbeNumber``; 0 = none). Both dimensionless.
+    """
+
+    material_path: str
+    ior: float
+    abbe: float = 0.0
+
+
+@dataclass(frozen=True)
 class MeshItem:
     """One render item: a triangulated surface in world space at the snapshot's time.
 
@@ -97,6 +110,7 @@ class MeshItem:
     corner_uvs: np.ndarray | None = None  # (M, 3, 2) float32, texture coordinates, if textured
     texture: Texture | None = None  # when set, albedo = texture(uv) instead of corner_colors
     material_path: str | None = None  # the bound UsdShade.Material, if any
+    dielectric: Dielectric | None = None  # a refracting material (caustics); None: diffuse
 
     @property
     def triangle_count(self) -> int:

@@ -47,7 +47,7 @@ def test_generated_files_say_so_and_load_from_resources():
     plugin = json.loads("\n".join(l for l in text.splitlines() if not l.startswith("#")))["Plugins"][0]
     assert (plugin["Name"], plugin["Type"], plugin["LibraryPath"], plugin["Root"], plugin["ResourcePath"]) == (
         "minwarp", "resource", "", "..", "resources")
-    assert set(plugin["Info"]["Types"]) == {reg.PLAN_TYPE, reg.FLOW_TYPE, reg.LDI_LAYER_API}
+    assert set(plugin["Info"]["Types"]) == {reg.PLAN_TYPE, reg.FLOW_TYPE, reg.LDI_LAYER_API, reg.DIELECTRIC_API}
 
 
 def test_every_attribute_is_documented_with_unit_and_range():
@@ -55,7 +55,7 @@ def test_every_attribute_is_documented_with_unit_and_range():
 
     layer = Sdf.Layer.FindOrOpen(str(SCHEMA))
     classes = [p for p in layer.rootPrims if p.name != "GLOBAL"]
-    assert {p.name for p in classes} == {reg.PLAN_TYPE, reg.FLOW_TYPE, reg.LDI_LAYER_API}
+    assert {p.name for p in classes} == {reg.PLAN_TYPE, reg.FLOW_TYPE, reg.LDI_LAYER_API, reg.DIELECTRIC_API}
     for cls in classes:
         assert re.fullmatch(r"Minwarp\w+_[0-9]+", cls.name), f"{cls.name}: not a versioned identifier"
         assert cls.documentation.strip(), cls.name
@@ -154,3 +154,14 @@ def test_missing_plugin_files_fail_clearly(tmp_path, monkeypatch, missing):
     monkeypatch.setattr(reg, "_registered", False)
     with pytest.raises(reg.MinwarpError, match=f"{missing}: minwarp USD plugin file missing"):
         reg.register()
+
+
+def test_dielectric_api_carries_the_abbe_number_on_materials():
+    from pxr import Usd
+
+    registry = Usd.SchemaRegistry
+    assert list(registry().GetAPISchemaCanOnlyApplyToTypeNames(reg.DIELECTRIC_API)) == ["Material"]
+    stage = Usd.Stage.CreateInMemory()
+    material = stage.DefinePrim("/Glass", "Material")
+    assert material.ApplyAPI(reg.DIELECTRIC_API)
+    assert material.GetAttribute("minwarp:abbeNumber").Get() == 0.0
