@@ -16,8 +16,8 @@ light, which the shading's shadow rays already count (glass is opaque to them).
 
 Photon flux, per unit light radiance (scene units^2 x sr), for N photons: a positional light's
 sample is a point of intensity ``area x cos_l`` (``cos_l`` against the light's normal, 1 for a
-sphere) and a photon's direction is uniform in the cone around the glass, of solid angle
-``Omega``: ``Phi = area cos_l Omega / N``; a distant light's photons start on the disk (radius R)
+sphere) and a photon's direction is uniform in a cone of solid angle ``Omega`` that holds the
+glass seen from any point of the light (the same directions at every light sample): ``Phi = area cos_l Omega / N``; a distant light's photons start on the disk (radius R)
 perpendicular to its direction that covers the glass: ``Phi = pi R^2 / N``. The irradiance
 estimate of a pixel is the flux landing in its footprint over the footprint's area
 (:func:`footprint_density`), so ``irradiance = radiance x sum Phi / A``, as
@@ -120,7 +120,9 @@ class Landing:
 
 def emit(light: Light, light_u: float, light_v: float, xi: np.ndarray, snapshot: SceneSnapshot):
     """Photon origins (n, 3), unit directions (n, 3) and flux per unit radiance (n,) of one light
-    sample, aimed at the glass (module docstring)."""
+    sample, aimed at the glass (module docstring): the directions are the same for every light
+    sample of the light, in the cone from the light's centre that holds the glass seen from
+    anywhere on the light."""
     centre, radius = glass_sphere(snapshot)
     sample = lightlib.sample_light(light, light_u, light_v, lightlib.scene_centre(snapshot))
     n = xi.shape[0]
@@ -133,7 +135,14 @@ def emit(light: Light, light_u: float, light_v: float, xi: np.ndarray, snapshot:
         origin = centre - far * w + (r * np.cos(phi))[:, None] * a + (r * np.sin(phi))[:, None] * b
         return origin, np.broadcast_to(w, (n, 3)).copy(), np.full(n, np.pi * radius**2 / n)
     p = sample.position[0]
-    to = centre - p
+    # one cone for every light sample, around the direction from the light's centre and wide
+    # enough to hold the glass seen from any point of the light: the same photon (xi) keeps its
+    # direction when the light sample moves (what the caustic flow re-sends)
+    c0 = lightlib.sample_light(light, 0.0, 0.0, lightlib.scene_centre(snapshot)).position[0]
+    corners = lightlib.sample_light(light, np.array([-1.0, 1.0, -1.0, 1.0]), np.array([-1.0, -1.0, 1.0, 1.0]),
+                                    lightlib.scene_centre(snapshot)).position
+    radius = radius + float(np.linalg.norm(corners - c0, axis=-1).max())
+    to = centre - c0
     dist = float(np.linalg.norm(to))
     w = to / dist
     cos_max = np.sqrt(max(0.0, 1.0 - (radius / dist) ** 2)) if dist > radius else -1.0

@@ -2,7 +2,7 @@
 
 Dimensions come from the effects (:mod:`planner.effects`: ``time`` for motion blur,
 ``lens_u, lens_v`` for depth of field, ``light_u, light_v`` for soft shadows, ``wavelength``
-for chromatic aberration) and from the views the outputs need (``view_u`` for a stereo pair,
+for chromatic aberration and spectral caustics) and from the views the outputs need (``view_u`` for a stereo pair,
 ``view_u, view_v`` for a light field). Each maps to [-1, 1]; a dimension the shot does not
 need is left out with its reason (DESIGN.md "Skip what the scene doesn't need").
 """
@@ -23,7 +23,8 @@ def build_domain(effects: Effects, views: str = "none") -> SampleDomain:
     skipped: list[tuple[str, str]] = []
     for effect, reason in effects.skipped:
         for dim in EFFECT_DIMENSIONS[effect]:
-            skipped.append((dim, reason))
+            if dim not in active and dim not in (d for d, _ in skipped):  # wavelength: aberration or caustics
+                skipped.append((dim, reason))
     if views in ("stereo", "lightfield"):
         active.add("view_u")
     if views == "lightfield":

@@ -5,8 +5,11 @@ aperture (fStop > 0 and a focus distance), motion blur when something moves insi
 interval, soft shadows when an area light shades the scene. An explicit list (``dof,mb``) is
 checked: an effect the scene cannot have is an error naming the camera / attribute.
 Chromatic aberration (``aberration``) has no USD attribute, so ``auto`` never turns it on; ask
-for it by name. Each effect owns sample-domain dimensions: ``time`` (mb), ``lens_u, lens_v``
-(dof), ``light_u, light_v`` (shadows), ``wavelength`` (aberration).
+for it by name. Spectral caustics (``caustics``, §4.2.3) are on with ``auto`` when a dielectric
+(:attr:`usd_plugin.snapshot.MeshItem.dielectric`) and a light that casts caustics through it
+(rect, disk, sphere, distant) shade the scene. Each effect owns sample-domain dimensions:
+``time`` (mb), ``lens_u, lens_v`` (dof), ``light_u, light_v`` (shadows), ``wavelength``
+(aberration, caustics: one dimension for both).
 """
 
 from __future__ import annotations
@@ -16,12 +19,13 @@ from dataclasses import dataclass
 from planner.shading import area_lights
 from usd_plugin.errors import MinwarpError
 
-EFFECT_NAMES = ("dof", "mb", "shadows", "aberration")
+EFFECT_NAMES = ("dof", "mb", "shadows", "aberration", "caustics")
 EFFECT_DIMENSIONS = {
     "mb": ("time",),
     "dof": ("lens_u", "lens_v"),
     "shadows": ("light_u", "light_v"),
     "aberration": ("wavelength",),
+    "caustics": ("wavelength",),
 }
 
 
@@ -35,6 +39,7 @@ class Effects:
     shutter: tuple[float, float]
     skipped: tuple[tuple[str, str], ...] = ()  # (effect, reason) for effects left out
     aberration: bool = False
+    caustics: bool = False
 
     @property
     def root_time(self) -> float:
@@ -49,9 +54,9 @@ class Effects:
     def dimensions(self) -> tuple[str, ...]:
         """Active sample-domain dimensions, in DESIGN.md order."""
         dims = []
-        for e in ("mb", "dof", "shadows", "aberration"):
+        for e in ("mb", "dof", "shadows", "aberration", "caustics"):
             if getattr(self, e):
-                dims.extend(EFFECT_DIMENSIONS[e])
+                dims.extend(d for d in EFFECT_DIMENSIONS[e] if d not in dims)
         return tuple(dims)
 
 
@@ -85,6 +90,7 @@ def resolve_effects(scene, camera: str | None, frame: float, request: str = "aut
         "mb": _why_no_mb(scene, camera, shutter, cam),
         "shadows": _why_no_shadows(root, shading),
         "aberration": None,
+        "caustics": _why_no_caustics(root, shading),
     }
     if req == "none":
         on = {e: False for e in EFFECT_NAMES}
@@ -99,7 +105,7 @@ def resolve_effects(scene, camera: str | None, frame: float, request: str = "aut
                 raise MinwarpError(f"--effects {e} is impossible: {why_not[e]}")
         on = {e: e in req for e in EFFECT_NAMES}
         skipped = tuple((e, "not requested") for e in EFFECT_NAMES if e not in req)
-    return Effects(on["dof"], on["mb"], on["shadows"], shutter, skipped, on["aberration"])
+    return Effects(on["dof"], on["mb"], on["shadows"], shutter, skipped, on["aberration"], on["caustics"])
 
 
 def _why_no_dof(cam) -> str | None:
@@ -126,4 +132,16 @@ def _why_no_shadows(root, shading: str) -> str | None:
         return f"--shading {shading} has no lights → no light dimensions"
     if not area_lights(root):
         return "no area light (only point, distant or dome lights) → no light dimensions"
+    return None
+
+
+def _why_no_caustics(root, shading: str) -> str | None:
+    from planner.caustics import CAUSTIC_LIGHT_KINDS, dielectric_items
+
+    if shading not in ("lit", "gi"):
+        return f"--shading {shading} has no lights → no caustics"
+    if not dielectric_items(root).any():
+        return "no dielectric (a UsdPreviewSurface with opacity < 1 and ior > 1) → no caustics"
+    if not any(l.kind in CAUSTIC_LIGHT_KINDS for l in root.lights):
+        return "no rect, disk, sphere or distant light → no caustics"
     return None

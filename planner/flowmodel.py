@@ -52,6 +52,8 @@ def exact_layer_flow(ldi: Ldi, domain: SampleDomain, samples: np.ndarray, ctx: F
                      cache: dict | None = None) -> np.ndarray:
     """(n_s, F, H, W, 3) float64 exact flow of every flow layer (``sources``) at samples (n_s, n_d).
     ``cache``: :func:`planner.flow.compose.exact_flow`'s, kept across batches of one build."""
+    from planner.caustic_layers import CAUSTIC_KIND
+    from planner.flow.caustic import caustic_flow
     from planner.flow.shadow import shadow_flow
 
     surface = None
@@ -64,6 +66,8 @@ def exact_layer_flow(ldi: Ldi, domain: SampleDomain, samples: np.ndarray, ctx: F
             if surface is None:
                 surface = exact_flow(ldi, domain, samples, ctx, cache)
             layers.append(surface[:, int(idx[0])])
+        elif ldi.light_kinds[int(idx[1])] == CAUSTIC_KIND:  # a caustic light's flow (§4.2.3)
+            layers.append(caustic_flow(ldi, int(idx[0]), int(idx[1]), domain, samples, ctx)[0])
         else:
             layers.append(shadow_flow(ldi, int(idx[0]), int(idx[1]), domain, samples, ctx)[0])
     return np.stack(layers, axis=1)

@@ -65,6 +65,7 @@ class BakeSettings:
     gi: object = None  # planner.gi.GiSettings of --shading gi (None: its defaults)
     tolerance: float = 0.0
     ldi_spp: int = 1  # sub-pixel rays per LDI pixel (planner.ldi_aa); the CLI's default is tools.cli.DEFAULT_LDI_SPP
+    photons: int = 1 << 20  # photons per light of the root caustic (planner.caustics.DEFAULT_PHOTONS)
     extra: dict = field(default_factory=dict)
 
 
@@ -97,7 +98,7 @@ def build_flow(scene_path, settings: BakeSettings, views: str = "none", log=prin
     seconds["load"], t = time.perf_counter() - t, time.perf_counter()
     width, height = s.res
     baseline = s.baseline if s.baseline is not None else default_baseline(snap.camera)
-    ctx = FlowContext(shot, effects.shutter, baseline=(baseline, baseline))
+    ctx = FlowContext(shot, effects.shutter, baseline=(baseline, baseline), aberration=effects.aberration)
     guard = choose_guard_band(ctx, domain, snap, width, height, s.layers, shot.frame)  # planner.guard
     log(guard.message())
     seconds["guard"], t = time.perf_counter() - t, time.perf_counter()
@@ -105,8 +106,13 @@ def build_flow(scene_path, settings: BakeSettings, views: str = "none", log=prin
     ldi = render_ldi(guard.widen(snap), *guard.extended, s.layers, s.shading, shot.frame, str(scene_path),
                      seed=s.seed, ray_scene=guard.ray_scene, log=log, gi=s.gi, spp=s.ldi_spp)
     ldi.extra["guard_band"] = guard.pixels
+    if effects.caustics:  # caustic lights in the LDI, their flow layers beside the shadows' (§4.2.3)
+        from planner.caustic_layers import add_caustic_lights, caustic_layers_needed
+
+        ldi = add_caustic_lights(ldi, guard.widen(snap), s.photons, s.seed, guard.ray_scene)
     seconds["shading"], t = time.perf_counter() - t, time.perf_counter()
     shadows = shadow_layers_needed(ldi, domain) if effects.shadows else []
+    shadows += caustic_layers_needed(ldi, domain) if effects.caustics else []
     model = build_flow_model(ldi, domain, ctx, s.pilots, shadow_layers=shadows, log=log, precision=s.precision).model
     choice = choose_layers(ldi, model, s.layers)  # --layers is an upper bound (planner.layers)
     log(choice.message())

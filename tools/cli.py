@@ -232,6 +232,7 @@ def cmd_reference(args) -> int:
     result = render_reference(
         shot, shot.camera, shot.frame, width, height, args.spp, effects, args.shading, args.seed,
         view=view, baseline=args.baseline, time_window=window, time_filter=time_filter, gi=gi,
+        photons=args.photons, wavelength_bins=args.wavelength_bins,
     )
     meta = {
         "minwarp:effects": ",".join(effects.names) or "none",
@@ -291,7 +292,7 @@ def cmd_flow(args) -> int:
         camera=args.camera, frame=args.frame, res=args.res, effects=args.effects, pilots=args.pilots,
         layers=args.layers, fstop=args.fstop, focus_distance=args.focus_distance, shading=args.shading,
         seed=args.seed, baseline=args.baseline, precision=args.precision, gi=_gi_settings(args),
-        ldi_spp=args.ldi_spp,
+        ldi_spp=args.ldi_spp, photons=args.photons,
     )
     _, _, domain, ldi, model, seconds = build_flow(args.scene, settings, args.views, log=_err)
     t = time.perf_counter()
@@ -350,7 +351,7 @@ def _bake_settings(args):
         max_samples=args.max_samples, raise_p=args.raise_p, baseline=args.baseline, precision=args.precision,
         gi=_gi_settings(args),
         tolerance=args.tolerance,
-        ldi_spp=args.ldi_spp,
+        ldi_spp=args.ldi_spp, photons=getattr(args, "photons", 1 << 20),
     )
 
 
@@ -946,7 +947,13 @@ def _replay_args(p: argparse.ArgumentParser) -> None:
 
 
 def _effect_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--effects", default="auto", help="auto | none | comma list of dof, mb, shadows, aberration")
+    p.add_argument("--effects", default="auto", help="auto | none | comma list of dof, mb, shadows, aberration, caustics")
+    p.add_argument("--photons", type=_positive_int, default=1 << 20, metavar="N",
+                   help="caustics: photons per light of the root caustic (reference: per light and wavelength "
+                        "bin; default 1048576)")
+    p.add_argument("--wavelength-bins", type=_positive_int, default=8, metavar="K",
+                   help="caustics: wavelength bins over 400-700 nm the reference's photons are stratified in "
+                        "(default 8)")
     p.add_argument("--fstop", type=float, default=None, help="override the camera's fStop (0 = pinhole)")
     p.add_argument("--focus-distance", type=float, default=None, help="override the camera's focusDistance (scene units)")
 

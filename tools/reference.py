@@ -92,6 +92,8 @@ def render_reference(
     time_window: tuple[float, float] = (-1.0, 1.0),
     time_filter="box",
     gi: GiSettings | None = None,
+    photons: int | None = None,
+    wavelength_bins: int | None = None,
 ) -> ReferenceResult:
     """Render ``frame`` of ``scene`` with ``spp`` samples per pixel over ``effects``' domain.
 
@@ -99,6 +101,9 @@ def render_reference(
     plan (module doc); bad values raise :class:`MinwarpError` naming the command-line flag.
     ``shading="gi"`` adds one path of ``gi.bounces`` diffuse bounces per sample
     (:func:`planner.gi.path_radiance`; default :class:`planner.gi.GiSettings`).
+    With ``effects.caustics`` the caustics through the dielectrics are added by light tracing
+    (:mod:`tools.reference_caustics`: ``photons`` per light, ``wavelength_bins`` strata of the
+    wavelength; their defaults there).
     """
     if spp < 1:
         raise ValueError("spp must be >= 1")
@@ -138,8 +143,23 @@ def render_reference(
             rays += pk.size
         report.step(tid + 1)
     report.close()
-    rgba = (accum / spp).reshape(height, width, 4).astype(np.float32)
+    accum /= spp
+    if getattr(effects, "caustics", False) and shading in ("lit", "gi"):
+        accum[:, :3] += _caustics(scene, camera, frame, effects, width, height, photons, wavelength_bins, seed)
+    rgba = accum.reshape(height, width, 4).astype(np.float32)
     return ReferenceResult(rgba, _time.perf_counter() - start, rays, n_t)
+
+
+def _caustics(scene, camera, frame, effects: Effects, width, height, photons, bins, seed) -> np.ndarray:
+    """(H * W, 3) radiance of the caustics at the shutter centre (:mod:`tools.reference_caustics`)."""
+    from planner.caustics import DEFAULT_PHOTONS
+    from planner.spectral import DEFAULT_WAVELENGTH_BINS
+    from tools.reference_caustics import caustic_image
+
+    snap = scene.snapshot(effects.root_time, camera, base_time=frame)
+    return caustic_image(snap, width, height, effects.shadows, "wavelength" in effects.dimensions,
+                         DEFAULT_PHOTONS if photons is None else photons,
+                         DEFAULT_WAVELENGTH_BINS if bins is None else bins, seed)
 
 
 @dataclass(frozen=True)

@@ -25,12 +25,15 @@ class FlowContext:
     """What the flow needs besides the LDI: the shot, its shutter, and the view geometry.
 
     shutter: absolute time codes (open, close); baseline: stereo / light-field baseline in scene
-    units along camera X (view_u) and Y (view_v).
+    units along camera X (view_u) and Y (view_v). ``aberration``: whether the ``wavelength``
+    dimension distorts the lens (chromatic aberration, §4.2.5); False when the dimension is there
+    for spectral caustics alone (§4.2.3), which move only the caustic.
     """
 
     shot: object  # tools.shot.Shot or any object with snapshot(time, camera, base_time)
     shutter: tuple[float, float]
     baseline: tuple[float, float] = (0.0, 0.0)
+    aberration: bool = True
 
     def time_of(self, s_time: float) -> float:
         """Sample value in [-1, 1] → USD time code in the shutter interval."""
@@ -69,7 +72,7 @@ def exact_flow(ldi: Ldi, domain: SampleDomain, samples: np.ndarray, ctx: FlowCon
         cam = ThinLensCamera(snap.camera, ldi.width, ldi.height)
         view = (0.5 * v["view_u"] * ctx.baseline[0], 0.5 * v["view_v"] * ctx.baseline[1])
         screen = project(cam, world, v["lens_u"], v["lens_v"], view)
-        if v["wavelength"] != 0.0:
+        if v["wavelength"] != 0.0 and ctx.aberration:
             screen = aberrate(screen, ldi.width, ldi.height, v["wavelength"], frame=ldi.frame_size)
         out[i, valid] = screen
     return out.reshape((samples.shape[0],) + ldi.depth.shape + (3,))

@@ -162,7 +162,7 @@ def _camera_flow(snap: SceneSnapshot, world: np.ndarray, v: dict, ctx: FlowConte
     cam = ThinLensCamera(snap.camera, w, h)
     view = (0.5 * v["view_u"] * ctx.baseline[0], 0.5 * v["view_v"] * ctx.baseline[1])
     screen = project(cam, world, v["lens_u"], v["lens_v"], view)
-    if v["wavelength"] != 0.0:
+    if v["wavelength"] != 0.0 and ctx.aberration:
         screen = aberrate(screen, w, h, v["wavelength"], frame=frame)
     return screen
 
