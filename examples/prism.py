@@ -1,14 +1,15 @@
 """Prism (paper Table 1 "Prism", Fig. 13): a spectral caustic through dispersive glass.
 
-A 60-degree prism of dense flint glass (UsdPreviewSurface ``opacity`` 0, ``ior`` 1.7847, Abbe
-number ``minwarp:abbeNumber`` 25.76: SF11) 30 cm on a side and 40 cm long (axis along Z, apex
-up, its flat base 50 cm above the floor) hangs in the light of a small 4 x 4 cm ``RectLight``
+A 60-degree prism of flint glass (UsdPreviewSurface ``opacity`` 0, ``ior`` 1.62, Abbe number
+``minwarp:abbeNumber`` 36.37: Schott F2) 30 cm on a side and 60 cm long (axis along Z, apex up,
+its flat base 25 cm above the floor) hangs in the light of a small 4 x 4 cm ``RectLight`` 80 cm
 down and to the left of it, facing it. An opaque black card under the prism's base is the
-slit: light enters through the left face only, at ~63 degrees, runs near parallel to the base
-inside (minimum deviation, ~66 degrees for n_d), leaves through the right face ~33 degrees
-below the horizon and lands ~100 cm to the right on a white diffuse floor that the light
-itself grazes, spread into a rainbow by the glass's dispersion (Cauchy: n 1.81 at 400 nm, 1.75
-at 700 nm; ~8 degrees, ~30 cm on the floor) and blurred by the light's size (~3 degrees). The
+slit. The light enters the left face at ~54 degrees, runs near parallel to the base inside
+(minimum deviation, ~48 degrees for n_d; 8 degrees short of total internal reflection, so the
+transmitted flux varies by 4 % over 400-700 nm), leaves through the right face ~24 degrees
+below the horizon and lands ~90 cm to the right on a white diffuse floor that the light itself
+only grazes, spread into a rainbow by the glass's dispersion (Cauchy: n 1.65 at 400 nm, 1.61 at
+700 nm: the caustic's centroid moves 4.5 px at 64 x 64) and blurred by the light's size. The
 camera looks down at the caustic from the front, the prism at the left edge of the frame.
 Static, pinhole.
 
@@ -34,14 +35,14 @@ FOCUS_DISTANCE = 150.0  # cm (unused while fStop = 0)
 EYE = (80.0, 120.0, 120.0)  # cm
 TARGET = (80.0, 20.0, 0.0)  # cm
 PRISM_SIDE = 30.0  # cm, edge of the equilateral cross-section
-PRISM_LENGTH = 40.0  # cm, along Z
-PRISM_BASE = 50.0  # cm, height of the flat base above the floor (the apex points up)
-CARD = (32.0, 1.0, 44.0)  # cm, the opaque slit card under the base (x, y, z)
-GLASS = dict(ior=1.7847, abbe=25.76)  # Schott SF11: n_d, V_d
+PRISM_LENGTH = 60.0  # cm, along Z
+PRISM_BASE = 25.0  # cm, height of the flat base above the floor (the apex points up)
+CARD = (30.0, 1.0, 60.0)  # cm, the opaque slit card under the base (x, y, z)
+GLASS = dict(ior=1.6200, abbe=36.37)  # Schott F2: n_d, V_d
 LIGHT_DISTANCE = 80.0  # cm from the prism's left face centre
-LIGHT_ANGLE = 213.0  # degrees of the light's direction from the left face centre (from +X, towards +Y)
+LIGHT_ANGLE = 204.0  # degrees of the light's direction from the left face centre (from +X, towards +Y)
 LIGHT_SIZE = 4.0  # cm
-LIGHT_INTENSITY = 240.0
+LIGHT_INTENSITY = 2500.0
 
 
 def prism_mesh():

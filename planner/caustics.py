@@ -107,7 +107,9 @@ def photon_numbers(n: int, seed: int) -> np.ndarray:
 class Landing:
     """Where n photons end: ``landed`` (n,) bool (deposited on a diffuse surface after glass);
     ``position`` (n, 3) world, ``normal`` (n, 3) unit geometric; ``item``, ``prim`` (n,) int32,
-    ``bary`` (n, 2) of the receiver triangle; ``flux`` (n,) per unit radiance (module doc)."""
+    ``bary`` (n, 2) of the receiver triangle; ``flux`` (n,) per unit radiance (module doc);
+    ``path`` (n,) int64 a hash of the sequence of (item, triangle, reflected) of the interfaces
+    crossed: two photons with the same path went through the same faces the same way."""
 
     landed: np.ndarray
     position: np.ndarray
@@ -116,6 +118,11 @@ class Landing:
     prim: np.ndarray
     bary: np.ndarray
     flux: np.ndarray
+    path: np.ndarray | None = None
+
+
+#: multiplier of the path hash (:attr:`Landing.path`), a 61-bit prime's neighbour
+_PATH_PRIME = np.int64(1_000_003)
 
 
 def emit(light: Light, light_u: float, light_v: float, xi: np.ndarray, snapshot: SceneSnapshot):
@@ -167,7 +174,7 @@ def trace_photons(rs, light: Light, light_u: float, light_v: float, wavelength: 
     ior = np.asarray([cauchy_ior(nm, m.dielectric.ior, m.dielectric.abbe) if m.dielectric else 0.0
                       for m in snap.meshes], np.float64)
     out = Landing(np.zeros(n, bool), np.full((n, 3), np.nan), np.zeros((n, 3)), np.full(n, -1, np.int32),
-                  np.full(n, -1, np.int32), np.zeros((n, 2)), flux.copy())
+                  np.full(n, -1, np.int32), np.zeros((n, 2)), flux.copy(), np.zeros(n, np.int64))
     alive = np.arange(n)
     through = np.zeros(n, bool)
     tmin = np.zeros(n)
@@ -195,6 +202,9 @@ def trace_photons(rs, light: Light, light_u: float, light_v: float, wavelength: 
         new_d, tir = refract(dg, nf, eta)
         f = fresnel_dielectric(-np.einsum("ij,ij->i", dg, nf), eta)
         out.flux[gi] *= np.where(tir, 1.0, 1.0 - f)
+        key = (hs.item[g].astype(np.int64) * (1 << 24) + hs.prim[g]) * 2 + tir
+        with np.errstate(over="ignore"):
+            out.path[gi] = out.path[gi] * _PATH_PRIME + key + 1
         d[gi] = new_d
         o[gi] = pos[g]
         tmin[gi] = rs.offset_at(pos[g])

@@ -61,8 +61,11 @@ def caustic_batches(shadows: bool, spectral: bool, bins: int, rng: np.random.Gen
 
 def caustic_image(snapshot, width: int, height: int, shadows: bool, spectral: bool,
                   photons: int = DEFAULT_PHOTONS, bins: int = DEFAULT_WAVELENGTH_BINS, seed: int = 0,
-                  ray_scene: RayScene | None = None) -> np.ndarray:
-    """(H * W, 3) float64 linear RGB radiance of the caustics seen by ``snapshot``'s camera."""
+                  ray_scene: RayScene | None = None, wavelengths=None) -> np.ndarray:
+    """(H * W, 3) float64 linear RGB radiance of the caustics seen by ``snapshot``'s camera.
+
+    ``wavelengths``: wavelength samples to average instead (untinted: the caustic of those
+    wavelengths in the light's colour; per-bin checks)."""
     rs = ray_scene or RayScene(snapshot)
     cam = ThinLensCamera(snapshot.camera, width, height)
     eye = snapshot.camera.world_from_camera[:3, 3]
@@ -70,6 +73,9 @@ def caustic_image(snapshot, width: int, height: int, shadows: bool, spectral: bo
     out = np.zeros((width * height, 3))
     lights = [l for l in shaded_lights(snapshot) if l.kind in CAUSTIC_LIGHT_KINDS]
     batches = caustic_batches(shadows, spectral, bins, rng)
+    if wavelengths is not None:
+        spectral = False
+        batches = [(u, v, float(w)) for u, v, _ in caustic_batches(shadows, False, 1, rng) for w in wavelengths]
     per = max(1, photons // len(batches))
     for li, light in enumerate(lights):
         radiance = np.asarray(light.radiance, np.float64)

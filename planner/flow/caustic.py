@@ -110,7 +110,7 @@ def texel_displacement(root, moved, index: np.ndarray, flat: np.ndarray, weight:
     root: the root :class:`planner.caustics.Landing`; moved: the same photons ``index`` re-sent
     (in that order); flat (m,) their root texels, weight (m,) their irradiance weights.
     Texels without a photon that lands again on its receiver are 0."""
-    same = moved.landed & (moved.item == root.item[index])
+    same = moved.landed & (moved.item == root.item[index]) & (moved.path == root.path[index])
     d = np.where(same[:, None], moved.position - root.position[index], 0.0)
     wt = np.where(same, weight, 0.0)
     mass = np.bincount(flat, weights=wt, minlength=h * w)
