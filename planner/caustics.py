@@ -127,9 +127,8 @@ _PATH_PRIME = np.int64(1_000_003)
 
 def emit(light: Light, light_u: float, light_v: float, xi: np.ndarray, snapshot: SceneSnapshot):
     """Photon origins (n, 3), unit directions (n, 3) and flux per unit radiance (n,) of one light
-    sample, aimed at the glass (module docstring): the directions are the same for every light
-    sample of the light, in the cone from the light's centre that holds the glass seen from
-    anywhere on the light."""
+    sample, aimed at the glass (module docstring): photon i aims at the same point of a disk
+    through the glass at every light sample."""
     centre, radius = glass_sphere(snapshot)
     sample = lightlib.sample_light(light, light_u, light_v, lightlib.scene_centre(snapshot))
     n = xi.shape[0]
@@ -142,26 +141,33 @@ def emit(light: Light, light_u: float, light_v: float, xi: np.ndarray, snapshot:
         origin = centre - far * w + (r * np.cos(phi))[:, None] * a + (r * np.sin(phi))[:, None] * b
         return origin, np.broadcast_to(w, (n, 3)).copy(), np.full(n, np.pi * radius**2 / n)
     p = sample.position[0]
-    # one cone for every light sample, around the direction from the light's centre and wide
-    # enough to hold the glass seen from any point of the light: the same photon (xi) keeps its
-    # direction when the light sample moves (what the caustic flow re-sends)
-    c0 = lightlib.sample_light(light, 0.0, 0.0, lightlib.scene_centre(snapshot)).position[0]
+    # the photon is a point of a disk through the glass's centre, facing the light's centre, that
+    # holds the glass seen from any point of the light: the same photon (xi) aims at the same
+    # point of the glass's neighbourhood when the light sample moves, so the caustic's outline
+    # (set by the glass's edges, as a shadow's by its occluder's) moves as it does
+    scene_c = lightlib.scene_centre(snapshot)
+    c0 = lightlib.sample_light(light, 0.0, 0.0, scene_c).position[0]
     corners = lightlib.sample_light(light, np.array([-1.0, 1.0, -1.0, 1.0]), np.array([-1.0, -1.0, 1.0, 1.0]),
-                                    lightlib.scene_centre(snapshot)).position
-    radius = radius + float(np.linalg.norm(corners - c0, axis=-1).max())
-    to = centre - c0
-    dist = float(np.linalg.norm(to))
-    w = to / dist
-    cos_max = np.sqrt(max(0.0, 1.0 - (radius / dist) ** 2)) if dist > radius else -1.0
-    cos_t = 1.0 - xi[:, 0] * (1.0 - cos_max)
-    sin_t = np.sqrt(np.clip(1.0 - cos_t * cos_t, 0.0, None))
+                                    scene_c).position
+    extent = float(np.linalg.norm(corners - c0, axis=-1).max())
+    axis = centre - c0
+    d0 = float(np.linalg.norm(axis))
+    axis = axis / d0
+    if d0 <= radius + extent:  # the light is inside the glass's sphere: no disk holds it
+        raise ValueError(f"caustics: light {light.prim_path} is within the bounding sphere of the glass")
+    disk = radius * (d0 + extent) / (d0 - radius - extent)
+    a, b = lightlib._basis(axis)
+    r = disk * np.sqrt(xi[:, 0])
     phi = 2.0 * np.pi * xi[:, 1]
-    a, b = lightlib._basis(w)
-    d = (sin_t * np.cos(phi))[:, None] * a + (sin_t * np.sin(phi))[:, None] * b + cos_t[:, None] * w
-    omega = 2.0 * np.pi * (1.0 - cos_max)
+    target = centre + (r * np.cos(phi))[:, None] * a + (r * np.sin(phi))[:, None] * b
+    d = target - p
+    dist = np.linalg.norm(d, axis=-1)
+    d = d / dist[:, None]
+    cos_t = np.abs(d @ axis)
     cos_l = np.ones(n) if sample.normal is None else np.clip(d @ sample.normal, 0.0, None)
     w_l = np.broadcast_to(np.asarray(sample.weight, np.float64), (1,))[0]
-    return np.broadcast_to(p, (n, 3)).copy(), d, sample.area * cos_l * omega * w_l / n
+    solid_angle = np.pi * disk**2 / n * cos_t / (dist * dist)  # of each photon's share of the disk
+    return np.broadcast_to(p, (n, 3)).copy(), d, sample.area * cos_l * solid_angle * w_l
 
 
 def trace_photons(rs, light: Light, light_u: float, light_v: float, wavelength: float, xi: np.ndarray) -> Landing:

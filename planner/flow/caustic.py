@@ -45,7 +45,7 @@ from planner.raytrace import RayScene
 
 #: photons re-sent per sample for the flow (the first ones of the root caustic's set): the flow
 #: is smooth, so it needs fewer photons than the caustic's irradiance
-FLOW_PHOTONS = 1 << 15
+FLOW_PHOTONS = 1 << 17
 #: a texel's displacement larger than this multiple of the layer's median is an outlier (set to 0)
 OUTLIER_FACTOR = 4.0
 #: fewest re-sent photons that make a texel's displacement known (fewer: densified instead); on
