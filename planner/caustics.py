@@ -89,9 +89,14 @@ def has_caustics(snapshot: SceneSnapshot) -> bool:
     return bool(dielectric_items(snapshot).any()) and any(l.kind in CAUSTIC_LIGHT_KINDS for l in snapshot.lights)
 
 
+def glass_points(snapshot: SceneSnapshot) -> np.ndarray:
+    """(n, 3) the points of every dielectric mesh."""
+    return np.concatenate([m.points for m in snapshot.meshes if m.dielectric is not None])
+
+
 def glass_sphere(snapshot: SceneSnapshot) -> tuple[np.ndarray, float]:
     """(centre (3,), radius) of a sphere holding every dielectric mesh's points."""
-    pts = np.concatenate([m.points for m in snapshot.meshes if m.dielectric is not None])
+    pts = glass_points(snapshot)
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     centre = 0.5 * (lo + hi)
     return centre, float(np.linalg.norm(pts - centre, axis=-1).max()) * (1.0 + 1e-6)
@@ -127,8 +132,8 @@ _PATH_PRIME = np.int64(1_000_003)
 
 def emit(light: Light, light_u: float, light_v: float, xi: np.ndarray, snapshot: SceneSnapshot):
     """Photon origins (n, 3), unit directions (n, 3) and flux per unit radiance (n,) of one light
-    sample, aimed at the glass (module docstring): photon i aims at the same point of a disk
-    through the glass at every light sample."""
+    sample, aimed at the glass (module docstring): photon i aims at the same point of a
+    rectangle through the glass at every light sample."""
     centre, radius = glass_sphere(snapshot)
     sample = lightlib.sample_light(light, light_u, light_v, lightlib.scene_centre(snapshot))
     n = xi.shape[0]
@@ -141,32 +146,40 @@ def emit(light: Light, light_u: float, light_v: float, xi: np.ndarray, snapshot:
         origin = centre - far * w + (r * np.cos(phi))[:, None] * a + (r * np.sin(phi))[:, None] * b
         return origin, np.broadcast_to(w, (n, 3)).copy(), np.full(n, np.pi * radius**2 / n)
     p = sample.position[0]
-    # the photon is a point of a disk through the glass's centre, facing the light's centre, that
-    # holds the glass seen from any point of the light: the same photon (xi) aims at the same
-    # point of the glass's neighbourhood when the light sample moves, so the caustic's outline
-    # (set by the glass's edges, as a shadow's by its occluder's) moves as it does
+    # the photon is a point of a rectangle through the glass's centre, facing the light's centre,
+    # that holds the glass seen from any point of the light (the hull of its projections from the
+    # light's corners: a projective map keeps convex sets): the same photon (xi) aims at the same
+    # point when the light sample moves, so the caustic's outline (set by the glass's edges, as a
+    # shadow's by its occluder's) moves as it does
     scene_c = lightlib.scene_centre(snapshot)
     c0 = lightlib.sample_light(light, 0.0, 0.0, scene_c).position[0]
-    corners = lightlib.sample_light(light, np.array([-1.0, 1.0, -1.0, 1.0]), np.array([-1.0, -1.0, 1.0, 1.0]),
-                                    scene_c).position
-    extent = float(np.linalg.norm(corners - c0, axis=-1).max())
+    corners = lightlib.sample_light(light, np.array([-1.0, 1.0, -1.0, 1.0, 0.0]),
+                                    np.array([-1.0, -1.0, 1.0, 1.0, 0.0]), scene_c).position
     axis = centre - c0
-    d0 = float(np.linalg.norm(axis))
-    axis = axis / d0
-    if d0 <= radius + extent:  # the light is inside the glass's sphere: no disk holds it
-        raise ValueError(f"caustics: light {light.prim_path} is within the bounding sphere of the glass")
-    disk = radius * (d0 + extent) / (d0 - radius - extent)
+    axis = axis / np.linalg.norm(axis)
     a, b = lightlib._basis(axis)
-    r = disk * np.sqrt(xi[:, 0])
-    phi = 2.0 * np.pi * xi[:, 1]
-    target = centre + (r * np.cos(phi))[:, None] * a + (r * np.sin(phi))[:, None] * b
+    pts = glass_points(snapshot)
+    lo, hi = np.full(2, np.inf), np.full(2, -np.inf)
+    for q in corners:
+        depth = (pts - q) @ axis
+        if np.any(depth <= 1e-9 * radius):
+            raise ValueError(f"caustics: light {light.prim_path} is not in front of all the glass")
+        x = q + (pts - q) * (((centre - q) @ axis) / depth)[:, None] - centre
+        uv = np.stack([x @ a, x @ b], axis=-1)
+        lo, hi = np.minimum(lo, uv.min(axis=0)), np.maximum(hi, uv.max(axis=0))
+    pad = 1e-3 * (hi - lo).max()
+    lo, hi = lo - pad, hi + pad
+    ta = lo[0] + (hi[0] - lo[0]) * xi[:, 0]
+    tb = lo[1] + (hi[1] - lo[1]) * xi[:, 1]
+    target = centre + ta[:, None] * a + tb[:, None] * b
     d = target - p
     dist = np.linalg.norm(d, axis=-1)
     d = d / dist[:, None]
     cos_t = np.abs(d @ axis)
     cos_l = np.ones(n) if sample.normal is None else np.clip(d @ sample.normal, 0.0, None)
     w_l = np.broadcast_to(np.asarray(sample.weight, np.float64), (1,))[0]
-    solid_angle = np.pi * disk**2 / n * cos_t / (dist * dist)  # of each photon's share of the disk
+    area_t = float(np.prod(hi - lo))
+    solid_angle = area_t / n * cos_t / (dist * dist)  # of each photon's share of the rectangle
     return np.broadcast_to(p, (n, 3)).copy(), d, sample.area * cos_l * solid_angle * w_l
 
 
