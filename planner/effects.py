@@ -98,6 +98,8 @@ def resolve_effects(scene, camera: str | None, frame: float, request: str = "aut
     elif req == "auto":
         why_not["aberration"] = "no chromatic aberration unless asked for (--effects ...,aberration) → no wavelength dimension"
         on = {e: why_not[e] is None for e in EFFECT_NAMES}
+        if on["caustics"]:  # the wavelength dimension is there, for the caustics alone
+            why_not["aberration"] = "no chromatic aberration unless asked for (--effects ...,aberration)"
         skipped = tuple((e, why_not[e]) for e in EFFECT_NAMES if why_not[e] is not None)
     else:
         for e in req:

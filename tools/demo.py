@@ -92,7 +92,7 @@ def main(argv=None) -> int:
 
     p = argparse.ArgumentParser(prog="python -m tools.demo", description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, default=Path("out/demo"))
-    p.add_argument("--shots", default=",".join(sorted(examples.SHOTS)))
+    p.add_argument("--shots", default=",".join(sorted(examples.DEMO_NAMES)))
     p.add_argument("--passes", default=DEFAULT_PASSES, help="comma list of SHADING:WxH (default %(default)s)")
     p.add_argument("--spp", type=int, default=64)
     p.add_argument("--backend", choices=("auto", "gl", "cpu"), default="auto")

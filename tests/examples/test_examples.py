@@ -28,6 +28,7 @@ LIGHTS = {
     "bouncing_cubes": ["RectLight"],
     "vehicle": ["DiskLight"],
     "space_station": ["DistantLight"],
+    "prism": ["RectLight"],
 }
 MOTION_PX = (8.0, 25.0)  # documented largest on-screen motion over the shutter, pixels at 256
 COC_FAR_PX = (10.0, 20.0)  # documented CoC at the far background, pixels at 256
@@ -51,9 +52,9 @@ def effects(name: str) -> set[str]:
 
 
 def test_shot_names_match_table_1_and_effects_are_known():
-    assert NAMES == sorted(["dancing_dummies", "garden", "bouncing_cubes", "vehicle", "space_station"])
+    assert NAMES == sorted(["dancing_dummies", "garden", "bouncing_cubes", "vehicle", "space_station", "prism"])
     expected = {"dancing_dummies": "mb", "garden": "dof", "bouncing_cubes": "mb,shadows",
-                "vehicle": "shadows", "space_station": "mb,dof"}
+                "vehicle": "shadows", "space_station": "mb,dof", "prism": "shadows,caustics"}
     assert {name: SHOTS[name].EFFECTS for name in NAMES} == expected
     assert all(SHOTS[name].FRAME == 12 for name in NAMES)
 
@@ -313,3 +314,21 @@ def test_aim_angles_turn_minus_z_towards_the_target():
     expected = (Gf.Vec3d(*target) - Gf.Vec3d(*eye)).GetNormalized()
     assert Gf.IsClose(forward, expected, 1e-9)
     assert math.isclose(common.px_per_unit(80.0), 256 * 3.5 / (3.6 * 80.0))
+
+
+def test_prism_is_a_dispersive_dielectric_that_auto_turns_caustics_on(shots):
+    from planner.effects import resolve_effects
+    from tools.shot import Shot
+
+    shot = Shot.open(shots["prism"])
+    glass = [m for m in shot.snapshot(shot.frame).meshes if m.dielectric is not None]
+    assert [m.prim_path for m in glass] == ["/World/Prism"]
+    assert glass[0].dielectric.ior == pytest.approx(SHOTS["prism"].GLASS["ior"], abs=1e-6)
+    assert glass[0].dielectric.abbe == pytest.approx(SHOTS["prism"].GLASS["abbe"], abs=1e-5)
+    assert resolve_effects(shot, shot.camera, shot.frame, "auto").names == ("shadows", "caustics")
+
+
+def test_demo_runs_the_table_1_shots_without_the_prism():
+    from examples import DEMO_NAMES
+
+    assert set(DEMO_NAMES) == set(NAMES) - {"prism"}
