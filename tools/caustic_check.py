@@ -108,3 +108,29 @@ def measure(scene_path, res: int = 64, photons: int = 1 << 18, p: float = 2.0, s
     out.update(bin_centres=bin_centres(bins), centroid_warp=np.array(warp_c), centroid_reference=np.array(ref_c),
                centroid_error_px=np.array(errors))
     return out
+
+
+def mitsuba_caustic(snapshot, width: int, height: int, spp: int, seed: int = 0) -> np.ndarray:
+    """(H, W, 4) Mitsuba 3 light tracing (``ptracer``) of ``snapshot`` with its dielectric meshes
+    as Mitsuba ``dielectric`` BSDFs at their ``n_d`` (no dispersion: Mitsuba's RGB variants have
+    none) and the rest as in :func:`tools.mitsuba.scene_dict` (mode ``lit``). Unlike the
+    reference it follows the Fresnel-reflected light and shows the glass refracting: compare
+    on pixels that see a diffuse surface."""
+    from tools.mitsuba import mitsuba, scene_dict
+
+    mi = mitsuba()
+    scene = scene_dict(snapshot, width, height, spp, "lit")
+    for k, item in enumerate(snapshot.meshes):
+        if item.dielectric is None or not item.triangle_count:
+            continue
+        props = mi.Properties()
+        props["bsdf"] = mi.load_dict({"type": "dielectric", "int_ior": float(item.dielectric.ior), "ext_ior": 1.0})
+        m = item.triangle_count
+        mesh = mi.Mesh(f"glass{k}", 3 * m, m, props=props)
+        params = mi.traverse(mesh)
+        params["vertex_positions"] = np.asarray(item.points, np.float64)[item.triangles].astype(np.float32).ravel()
+        params["faces"] = np.arange(3 * m, dtype=np.uint32)
+        params.update()
+        scene[f"mesh{k}"] = mesh
+    scene["integrator"] = {"type": "ptracer", "max_depth": 8, "hide_emitters": True}
+    return np.asarray(mi.render(mi.load_dict(scene), seed=seed, spp=spp), np.float32)

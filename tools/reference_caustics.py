@@ -9,8 +9,10 @@ sample and a flow:
 - light samples: ``n x n`` jittered strata of ``(light_u, light_v)`` in [-1, 1]^2
   (:data:`LIGHT_STRATA`) when the render has soft shadows, else the light's centre;
 - wavelengths: one jittered wavelength in each of ``wavelength_bins`` equal bins of 400-700 nm
-  per light sample, weighted by its CIE RGB response (:func:`planner.spectral.wavelength_rgb`,
-  mean (1, 1, 1)), when the render has the ``wavelength`` dimension; else 550 nm;
+  per light sample, weighted by its CIE RGB response (:func:`planner.spectral.wavelength_rgb`)
+  divided by the mean response of all batches (per channel: a flat spectrum stays white, as
+  the aggregation's per-channel normalisation keeps it), when the render has the
+  ``wavelength`` dimension; else 550 nm;
 - ``photons`` photons per light, split evenly over those (light sample, wavelength) batches,
   each batch its own scrambled Sobol' set.
 
@@ -77,6 +79,10 @@ def caustic_image(snapshot, width: int, height: int, shadows: bool, spectral: bo
         spectral = False
         batches = [(u, v, float(w)) for u, v, _ in caustic_batches(shadows, False, 1, rng) for w in wavelengths]
     per = max(1, photons // len(batches))
+    # CIE weights of the batches' wavelengths, normalised over the batches (as the aggregation
+    # normalises its samples' per channel): a caustic the same at every wavelength stays white
+    tint = wavelength_rgb(np.array([w for _, _, w in batches]))
+    tint = tint / np.maximum(tint.mean(axis=0), 1e-300)
     for li, light in enumerate(lights):
         radiance = np.asarray(light.radiance, np.float64)
         for b, (u, v, w) in enumerate(batches):
@@ -96,7 +102,7 @@ def caustic_image(snapshot, width: int, height: int, shadows: bool, spectral: bo
             sub = Hits(np.zeros(idx.size), land.item[idx], land.prim[idx], land.bary[idx])
             rgb = albedo_at(snapshot, sub) / np.pi * radiance * weight[idx, None]
             if spectral:
-                rgb = rgb * wavelength_rgb(w)
+                rgb = rgb * tint[b]
             for c in range(3):
                 out[:, c] += np.bincount(py * width + px, weights=rgb[:, c], minlength=width * height)
     return out / len(batches)

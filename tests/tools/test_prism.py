@@ -39,3 +39,36 @@ def test_prism_warp_matches_the_light_traced_reference_at_96px(prism_path):
     r = measure(prism_path, res=96, photons=1 << 19, p=2.0, spp=64, bins=8, reference_photons=1 << 23)
     _check(r, 8)
     assert r["psnr"] > 30.0
+
+
+@pytest.mark.slow
+def test_non_dispersive_caustic_matches_mitsuba_light_tracing(prism_path):
+    """Mitsuba 3's ``ptracer`` with a ``dielectric`` BSDF at n_d against the reference's light-traced
+    caustic through the same glass without dispersion, on the floor pixels (Mitsuba also follows
+    the Fresnel-reflected light, which the reference leaves out: a few per cent more light)."""
+    import dataclasses
+
+    pytest.importorskip("mitsuba")
+    from planner.effects import resolve_effects
+    from planner.ldi import render_ldi
+    from tests.helpers import StaticScene
+    from tools.caustic_check import centroid, mitsuba_caustic
+    from tools.reference import render_reference
+    from tools.shot import Shot
+
+    shot = Shot.open(prism_path)
+    snap = shot.snapshot(shot.frame)
+    snap = dataclasses.replace(snap, meshes=tuple(
+        dataclasses.replace(m, dielectric=dataclasses.replace(m.dielectric, abbe=0.0)) if m.dielectric else m
+        for m in snap.meshes))
+    res = 48
+    effects = resolve_effects(shot, shot.camera, shot.frame, "auto")
+    ours = render_reference(StaticScene(snap), shot.camera, shot.frame, res, res, 64, effects,
+                            photons=1 << 21).rgba[..., :3]
+    theirs = mitsuba_caustic(snap, res, res, 1024)[..., :3]
+    floor = render_ldi(snap, res, res, 1, "albedo", shot.frame).object_id[0] == 0
+    ours, theirs = np.where(floor[..., None], ours, 0.0), np.where(floor[..., None], theirs, 0.0)
+    assert np.allclose(ours.mean(axis=(0, 1)), ours.mean(), rtol=0.02)  # no dispersion: white
+    ratio = ours.sum() / theirs.sum()
+    assert 0.85 < ratio < 1.0, ratio
+    assert np.linalg.norm(centroid(ours) - centroid(theirs)) < 1.0
