@@ -241,7 +241,9 @@ def run_scene(scene: BenchScene, cfg: BenchConfig, log=print, gl_ctx=None) -> Sc
     run.per_sample["direct"] = {"total": 1e3 * sec / st["steps"],
                                 "search": st.get("search_ms_per_sample", float("nan"))}
 
-    if gl_ctx is not None:
+    if gl_ctx is not None and "wavelength" in domain.names:
+        run.notes.append("accum left out: the accumulation buffer has no wavelength dimension")
+    elif gl_ctx is not None:
         from tools.accum import AccumRenderer
 
         acc = AccumRenderer(ctx=gl_ctx, premultiplied=True)
