@@ -58,7 +58,7 @@ def bin_plan(plan, lo: float, hi: float):
 
 
 def measure(scene_path, res: int = 64, photons: int = 1 << 18, p: float = 2.0, spp: int = 256, bins: int = 8,
-            reference_photons: int | None = None, seed: int = 0, log=lambda m: None) -> dict:
+            reference_photons: int | None = None, seed: int = 0, pilots: int = 12, log=lambda m: None) -> dict:
     """Warp against reference of ``scene_path`` at ``res`` x ``res`` (module docstring)."""
     from gpu.cpu import CpuExecutor, warmup
     from gpu.outputs import crop_guard_band
@@ -71,7 +71,7 @@ def measure(scene_path, res: int = 64, photons: int = 1 << 18, p: float = 2.0, s
 
     out: dict = {}
     t = time.perf_counter()
-    settings = BakeSettings(res=(res, res), effects="auto", photons=photons, seed=seed)
+    settings = BakeSettings(res=(res, res), effects="auto", photons=photons, seed=seed, pilots=pilots)
     shot, effects, domain, ldi, model, seconds = build_flow(scene_path, settings, log=log)
     out.update(effects=effects.names, domain=domain.names, lights=ldi.light_kinds, layer_sources=model.layer_sources,
                seconds_shading=seconds["shading"], seconds_flow=seconds["flow"])

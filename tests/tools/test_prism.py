@@ -35,10 +35,11 @@ def test_prism_warp_matches_the_light_traced_reference_at_40px(prism_path):
 
 
 @pytest.mark.slow
-def test_prism_warp_matches_the_light_traced_reference_at_96px(prism_path):
-    r = measure(prism_path, res=96, photons=1 << 19, p=2.0, spp=64, bins=8, reference_photons=1 << 23)
+def test_prism_warp_matches_the_light_traced_reference_at_64px_in_eight_bins(prism_path):
+    # measured on 2 busy cores: SSIM .972, PSNR 37.0, centroid errors 0.04-0.28 px
+    r = measure(prism_path, res=64, photons=1 << 18, p=2.0, spp=256, bins=8, reference_photons=1 << 22)
     _check(r, 8)
-    assert r["psnr"] > 30.0
+    assert r["psnr"] > 33.0
 
 
 @pytest.mark.slow
