@@ -31,6 +31,7 @@ import numpy as np
 from flowschema.ldi import Ldi
 from planner.camera import ThinLensCamera
 from planner.caustics import CAUSTIC_LIGHT_KINDS, DEFAULT_PHOTONS, dielectric_items, footprint_density, photon_numbers, trace_photons
+from planner.lights import elliptical_weight
 from planner.raytrace import RayScene
 from planner.shading import shaded_lights
 from usd_plugin.snapshot import SceneSnapshot
@@ -103,6 +104,8 @@ def add_caustic_lights(ldi: Ldi, snapshot: SceneSnapshot, photons: int = DEFAULT
         if light.kind not in CAUSTIC_LIGHT_KINDS:
             continue
         e = deposit(ldi, snapshot, trace_photons(rs, light, 0.0, 0.0, 0.0, xi))
+        if light.kind in ("disk", "sphere"):  # the centre sample's elliptical-map weight 4/pi is not
+            e /= float(elliptical_weight(0.0, 0.0))  # the light's mean 1: the executors weigh caustics 1
         scale = float(e.max(initial=0.0))
         if scale <= 0.0:
             continue
