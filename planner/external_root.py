@@ -416,17 +416,23 @@ def match_front(placed: PlacedRoot, pixel: np.ndarray, depth: np.ndarray, n_pixe
 #: why an external root has no light dimensions (module doc, "Light layers")
 NO_SHADOWS_REASON = ("--root: the beauty already holds its soft shadows, integrated by its renderer; warping them "
                      "needs per-light irradiance and visibility, which a beauty does not carry → no light dimensions")
+NO_CAUSTICS_REASON = ("--root: the beauty already holds its caustics, integrated by its renderer; warping them "
+                      "needs the caustic apart from the rest of the light, which a beauty does not carry")
 
 
 def effects_for_root(effects, request):
-    """``effects`` (:class:`planner.effects.Effects`) without ``shadows`` for an external root;
-    MinwarpError when ``request`` (``--effects``, a string or :func:`planner.effects.parse_effects`'
-    result) names ``shadows`` explicitly."""
+    """``effects`` (:class:`planner.effects.Effects`) without ``shadows`` and ``caustics`` for an
+    external root (the beauty holds both, integrated by its renderer; warping either needs the
+    per-light terms a beauty does not carry); MinwarpError when ``request`` (``--effects``, a string
+    or :func:`planner.effects.parse_effects`' result) names one of them explicitly."""
     from planner.effects import parse_effects
 
-    if not effects.shadows:
-        return effects
     req = parse_effects(request) if isinstance(request, str) else request
-    if isinstance(req, tuple) and "shadows" in req:
-        raise MinwarpError(f"--effects shadows is impossible with --root: {NO_SHADOWS_REASON.split(': ', 1)[1]}")
-    return dataclasses.replace(effects, shadows=False, skipped=effects.skipped + (("shadows", NO_SHADOWS_REASON),))
+    reasons = {"shadows": NO_SHADOWS_REASON, "caustics": NO_CAUSTICS_REASON}
+    for name in ("shadows", "caustics"):
+        if not getattr(effects, name, False):
+            continue
+        if isinstance(req, tuple) and name in req:
+            raise MinwarpError(f"--effects {name} is impossible with --root: {reasons[name].split(': ', 1)[1]}")
+        effects = dataclasses.replace(effects, **{name: False}, skipped=effects.skipped + ((name, reasons[name]),))
+    return effects

@@ -66,6 +66,7 @@ class BakeSettings:
     tolerance: float = 0.0
     ldi_spp: int = 1  # sub-pixel rays per LDI pixel (planner.ldi_aa); the CLI's default is tools.cli.DEFAULT_LDI_SPP
     root: str | None = None  # --root BEAUTY.exr: the front layer's colour from another renderer (planner.external_root)
+    photons: int = 1 << 20  # photons per light of the root caustic (planner.caustics.DEFAULT_PHOTONS)
     extra: dict = field(default_factory=dict)
 
 
@@ -95,9 +96,11 @@ def build_flow(scene_path, settings: BakeSettings, views: str = "none", log=prin
     for w in shot.scene.warnings:
         log(f"minwarp: warning: {w}")
     effects = resolve_effects(shot, shot.camera, shot.frame, s.effects, s.shading)
-    if beauty is not None and effects.shadows:
+    if beauty is not None and (effects.shadows or effects.caustics):
+        before = len(effects.skipped)
         effects = effects_for_root(effects, s.effects)
-        log(f"minwarp: shadows off: {effects.skipped[-1][1]}")
+        for name, reason in effects.skipped[before:]:
+            log(f"minwarp: {name} off: {reason}")
     domain = build_domain(effects, views)
     for name, reason in domain.skipped:
         log(f"minwarp: {name} skipped: {reason}")
@@ -105,7 +108,7 @@ def build_flow(scene_path, settings: BakeSettings, views: str = "none", log=prin
     seconds["load"], t = time.perf_counter() - t, time.perf_counter()
     width, height = s.res
     baseline = s.baseline if s.baseline is not None else default_baseline(snap.camera)
-    ctx = FlowContext(shot, effects.shutter, baseline=(baseline, baseline))
+    ctx = FlowContext(shot, effects.shutter, baseline=(baseline, baseline), aberration=effects.aberration)
     guard = choose_guard_band(ctx, domain, snap, width, height, s.layers, shot.frame)  # planner.guard
     log(guard.message())
     seconds["guard"], t = time.perf_counter() - t, time.perf_counter()
@@ -117,8 +120,13 @@ def build_flow(scene_path, settings: BakeSettings, views: str = "none", log=prin
     ldi.extra["guard_band"] = guard.pixels
     if placed is not None:
         log(RootReport(**ldi.extra["root"]).message())
+    if effects.caustics:  # caustic lights in the LDI, their flow layers beside the shadows' (§4.2.3)
+        from planner.caustic_layers import add_caustic_lights, caustic_layers_needed
+
+        ldi = add_caustic_lights(ldi, root_snap, s.photons, s.seed, guard.ray_scene)
     seconds["shading"], t = time.perf_counter() - t, time.perf_counter()
     shadows = shadow_layers_needed(ldi, domain) if effects.shadows else []
+    shadows += caustic_layers_needed(ldi, domain) if effects.caustics else []
     model = build_flow_model(ldi, domain, ctx, s.pilots, shadow_layers=shadows, log=log, precision=s.precision).model
     choice = choose_layers(ldi, model, s.layers)  # --layers is an upper bound (planner.layers)
     log(choice.message())
