@@ -209,6 +209,12 @@ def test_soft_shadows_are_off_with_an_external_root():
     assert effects_for_root(Effects(True, False, False, (0.0, 0.0)), "dof") == Effects(True, False, False, (0.0, 0.0))
     with pytest.raises(MinwarpError, match="--effects shadows is impossible with --root"):
         effects_for_root(on, "dof,shadows")
+    glass = Effects(True, False, True, (0.0, 0.0), caustics=True)  # the beauty holds its caustics too
+    off = effects_for_root(glass, "auto")
+    assert (off.dof, off.shadows, off.caustics) == (True, False, False)
+    assert [name for name, _ in off.skipped] == ["shadows", "caustics"]
+    with pytest.raises(MinwarpError, match="--effects caustics is impossible with --root"):
+        effects_for_root(glass, "dof,caustics")
 
 
 def _write_deep(path, samples):
