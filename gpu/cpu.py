@@ -91,10 +91,21 @@ from usd_plugin.errors import MinwarpError
 
 SEARCH_MODES = ex.SEARCH_MODES
 
-#: pixel-layers (frame pixels x LDI layers x flow layers) up to which a replay runs on one thread
-#: (threads unset): each kernel of a step is a parallel region, and on 2 shared cores waking the
-#: second thread cost more than a 64 x 64 step (25 against 1.5 ms per sample, bouncing cubes)
-SMALL_WORK = 1 << 18
+#: occupied pixel-layers (:func:`occupied_work`) up to which a replay runs on one thread (threads
+#: unset): each kernel of a step is a parallel region, and on 2 shared cores waking the second
+#: thread costs more than a small step saves (see :func:`occupied_work` for the measurements)
+SMALL_WORK = 1 << 13
+
+
+
+def occupied_work(scene: ex.Prepared) -> int:
+    """The pixel-layers a replay of ``scene`` works on: the valid pixels of every flow layer.
+    A step's cost follows them (empty (layer, tile) pairs are neither requested nor searched),
+    not frame pixels x LDI layers x flow layers, which grows with the square of the layers: a
+    4-layer Vehicle at 128^2 (8 flow layers, 29,320 valid pixel-layers) counted 524,288 and
+    replayed on two threads, slower than on one on a loaded machine."""
+    return int(np.count_nonzero(scene.valid))
+
 
 _KAPPA = ex.DISTANCE_WEIGHT
 _INF = np.inf
@@ -692,13 +703,13 @@ class CpuExecutor:
     def _replay(self, ldi, flow, plan, progressive, stats):
         from gpu import warp
 
-        if self.threads is not None:
-            numba.set_num_threads(int(self.threads))
-        elif ldi.depth.size * max(1, flow.n_layers) <= SMALL_WORK:
-            numba.set_num_threads(1)  # a small frame: waking threads costs more than the work
         t_start = time.perf_counter()
         ex.check_plan(plan, flow)
         scene = ex.prepare(ldi, flow, sort=self.sort_layers)
+        if self.threads is not None:
+            numba.set_num_threads(int(self.threads))
+        elif occupied_work(scene) <= SMALL_WORK:
+            numba.set_num_threads(1)  # a small frame: waking threads costs more than the work
         n_steps = ex.n_progressive_steps(plan.n_samples, progressive)
         h, w = scene.height, scene.width
         n_f, n_px = scene.n_flow_layers, scene.height * scene.width
@@ -731,7 +742,8 @@ class CpuExecutor:
         total = np.zeros((n_o, n_c), np.float64)
         pool = warp.TileStates(n_ty * n_tx, tile, n_f, n_o, n_c, capacity=2 * n_ty * n_tx)
         need = np.full((n_f, n_ty * n_tx), -1, np.int32)
-        all_pairs = np.stack(np.nonzero(np.ones((n_f, n_ty * n_tx), bool)), axis=1).astype(np.int32)
+        tile_valid = warp.tile_valid_counts(valid_f, n_ty, n_tx, tile, h, w)
+        all_pairs = np.stack(np.nonzero(tile_valid > 0), axis=1).astype(np.int32)  # empty pairs: no request
         all_tiles = np.ones(clusters.shape, np.uint8)
         root_depth = np.where(scene.valid, scene.root[..., 2], np.float32(np.inf)).astype(np.float32)
         states: dict[int, np.ndarray] = {}
@@ -762,7 +774,7 @@ class CpuExecutor:
             if i == 0 or full_request:
                 pairs = all_pairs
             else:
-                warp.mark_requests(act, parent, pool.bbox, n_ty, n_tx, tile, h, w, radius, reach, need, i)
+                warp.mark_requests(act, parent, pool.bbox, n_ty, n_tx, tile, h, w, radius, reach, need, i, tile_valid)
                 pairs = np.stack(np.nonzero(need == i), axis=1).astype(np.int32)
             if i > 0:
                 warp.request_tiles(pairs, root_f, weights_f, coeffs[i].astype(np.float32), valid_f, cand,
@@ -842,7 +854,7 @@ class CpuExecutor:
                 "tiles_searched": tiles_searched,
                 "tiles_total": tiles_total,
                 "tile_searched_fraction": tiles_searched / tiles_total if tiles_total else 1.0,
-                "requested_fraction": requested / (n_steps * all_pairs.shape[0]),
+                "requested_fraction": requested / (n_steps * n_f * n_ty * n_tx),
                 "nnf_sets_peak": peak + 1,
                 "tile_slots_peak": pool.peak,
                 "state_bytes": pool.nbytes + cand.nbytes + jac.nbytes + need.nbytes,

@@ -56,10 +56,12 @@ COVERED = 2
 
 
 @njit(parallel=True)
-def mark_requests(active_list, slots, pool_bbox, n_ty, n_tx, tile, h, w, radius, reach, need, stamp):
+def mark_requests(active_list, slots, pool_bbox, n_ty, n_tx, tile, h, w, radius, reach, need, stamp, tile_valid):
     """need[f, t] = stamp for every (flow layer f, tile t) within ``reach`` px of the sources
     (bounding boxes ``pool_bbox (S, F, 4)`` = y0, y1, x0, x1 inclusive) of the parent slots
-    within ``radius`` px of an active tile."""
+    within ``radius`` px of an active tile, where the layer has a valid pixel (``tile_valid (F,
+    n_tiles)``, :func:`tile_valid_counts`: the request of an empty (layer, tile) pair writes
+    nothing, so it is not made)."""
     n_f = need.shape[0]
     for a in prange(active_list.shape[0]):
         t = active_list[a]
@@ -92,8 +94,21 @@ def mark_requests(active_list, slots, pool_bbox, n_ty, n_tx, tile, h, w, radius,
             for my in range(my0, my1 + 1):
                 for mx in range(mx0, mx1 + 1):
                     u = my * n_tx + mx
-                    if need[f, u] != stamp:
+                    if need[f, u] != stamp and tile_valid[f, u] > 0:
                         need[f, u] = stamp
+
+
+@njit
+def tile_valid_counts(valid, n_ty, n_tx, tile, h, w):
+    """(F, n_tiles) int32: the valid pixels of every flow layer in every tile."""
+    n_f = valid.shape[0]
+    out = np.zeros((n_f, n_ty * n_tx), np.int32)
+    for f in range(n_f):
+        for y in range(h):
+            for x in range(w):
+                if valid[f, y * w + x]:
+                    out[f, (y // tile) * n_tx + x // tile] += 1
+    return out
 
 
 @njit(parallel=True)
@@ -313,6 +328,16 @@ def search_tiles(active_list, slots, new_slots, pool_nnf, pool_depth, pool_nvali
                 for ux in range(ux0, ux1 + 1):
                     if pool_nvalid[slots[uy * n_tx + ux], f] > 0:
                         any_valid = True
+            if not any_valid:  # the layer is empty in the tile and its halo: nothing to search
+                for j in range(tt):
+                    pool_nnf[s_new, f, j] = -1
+                    pool_depth[s_new, f, j] = np.float32(np.inf)
+                pool_nvalid[s_new, f] = 0
+                pool_bbox[s_new, f, 0] = h
+                pool_bbox[s_new, f, 1] = -1
+                pool_bbox[s_new, f, 2] = w
+                pool_bbox[s_new, f, 3] = -1
+                continue
             for j in range(tt):
                 key1[j] = _INF
                 best1[j] = -1
@@ -429,6 +454,10 @@ def _disocclusion_gather(cand, f, halo, ph, pw, hy0, hx0, y0, y1, x0, x1, h, w, 
     entry is refined around only at pixels inside it (the result is that of the plain gather)."""
     tw = tile + 1
     box = np.empty((ph * pw, 4), np.int32)  # y0, y1, x0, x1 inclusive; y0 > y1: none
+    uy0 = y1  # the union of the boxes: no pixel outside it can get a candidate
+    uy1 = y0 - 1
+    ux0 = x1
+    ux1 = x0 - 1
     for py in range(ph):
         for px in range(pw):
             e = py * pw + px
@@ -467,9 +496,14 @@ def _disocclusion_gather(cand, f, halo, ph, pw, hy0, hx0, y0, y1, x0, x1, h, w, 
             box[e, 1] = by1
             box[e, 2] = bx0
             box[e, 3] = bx1
-    for y in range(y0, y1):
+            if by0 <= by1 and bx0 <= bx1:
+                uy0 = min(uy0, by0)
+                uy1 = max(uy1, by1)
+                ux0 = min(ux0, bx0)
+                ux1 = max(ux1, bx1)
+    for y in range(max(y0, uy0), min(y1, uy1 + 1)):
         cy = y + 0.5
-        for x in range(x0, x1):
+        for x in range(max(x0, ux0), min(x1, ux1 + 1)):
             j = (y - y0) * tile + (x - x0)
             if best1[j] >= 0:
                 continue

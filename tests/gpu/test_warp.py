@@ -86,3 +86,85 @@ def test_requesting_only_what_a_step_reads_changes_nothing():
     assert 0.0 < stats["requested_fraction"] < 1.0
     assert np.array_equal(lean, full)
     assert np.all(states[-1][2][:, 64:, 64:] == states[0][2][:, 64:, 64:])  # cluster -1: the root NNF
+
+
+def _sparse_back_layers(h=64, w=64, n_layers=3, seed=7):
+    """A dense front layer and back layers with a few pixels in two tiles that are not neighbours
+    (tiles (0, 0) and (2, 2) of 16 px): the bounding box of a back layer's sources around tile
+    (1, 1) spans tiles where that layer is empty."""
+    rng = np.random.default_rng(seed)
+    depth = np.full((n_layers, h, w), np.inf, np.float32)
+    depth[0] = np.where(rng.random((h, w)) < 0.9, 5.0 + rng.random((h, w)), np.inf)
+    for k in range(1, n_layers):
+        depth[k, 12:16, 12:16] = 10.0 + k
+        depth[k, 32:35, 32:36] = 10.0 + k
+    color = rng.random((n_layers, h, w, 3)).astype(np.float32)
+    off = np.zeros((n_layers, h, w, 3), np.float32)
+    off[..., 0] = 3.0 + rng.normal(0, 0.5, (n_layers, h, w))
+    off[..., 1] = -2.0 + rng.normal(0, 0.5, (n_layers, h, w))
+    return make_ldi(color, depth), linear_flow(TIME, depth, [off])
+
+
+def test_empty_layer_tiles_are_not_requested(monkeypatch):
+    from gpu import warp
+
+    ldi, flow = _sparse_back_layers()
+    plan = make_plan(TIME, np.arange(6) / 8.0, np.arange(-1, 5), clusters=np.zeros((4, 4)),
+                     updates=np.ones((6, 1)))  # 16 px tiles, all updating at every step
+    requested = []
+    real = warp.request_tiles
+
+    def spy(pairs, *args):
+        requested.append(pairs.copy())
+        return real(pairs, *args)
+
+    monkeypatch.setattr(warp, "request_tiles", spy)
+    lean = CpuExecutor(premultiplied=True).replay(ldi, flow, plan)["beauty"]
+    monkeypatch.setattr(warp, "request_tiles", real)
+    full = CpuExecutor(premultiplied=True, on_sample=lambda st: None).replay(ldi, flow, plan)["beauty"]
+    np.testing.assert_array_equal(lean, full)  # the full request (on_sample) gives the same image
+
+    scene = ex.prepare(ldi, flow)
+    occupied = scene.valid.reshape(scene.n_flow_layers, 4, 16, 4, 16).any(axis=(2, 4)).reshape(scene.n_flow_layers, -1)
+    pairs = np.concatenate(requested)
+    assert len(requested) == plan.n_samples - 1 and pairs.size
+    assert np.all(occupied[pairs[:, 0], pairs[:, 1]])  # no (layer, tile) pair without a valid pixel
+    sparse = np.nonzero(occupied.sum(axis=1) == 2)[0]  # the back layers (sorted: in front of the dense one)
+    assert sparse.size == 2
+    back = pairs[np.isin(pairs[:, 0], sparse)]
+    assert back.shape[0] > 0 and set(back[:, 1].tolist()) <= {0, 10}  # only their two tiles
+
+
+def test_a_frame_of_mostly_empty_layers_replays_on_one_thread():
+    import numba
+
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("needs two numba threads")
+    # 6 layers of 128^2: frame x LDI layers x flow layers = 589,824 (the old count), but only
+    # 128^2 / 4 + 5 x 24 valid pixel-layers: the work of a small frame
+    h = w = 128
+    depth = np.full((6, h, w), np.inf, np.float32)
+    depth[0, :64, :64] = 5.0
+    for k in range(1, 6):
+        depth[k, 10:14, 10 + k: 16 + k] = 10.0 + k
+    off = np.zeros((6, h, w, 3), np.float32)
+    off[..., 0] = 1.0
+    ldi, flow = make_ldi(np.ones((6, h, w, 3), np.float32), depth), linear_flow(TIME, depth, [off])
+    plan = chain_plan(TIME, np.arange(3) / 8.0, p=1.0)
+    assert cpu.occupied_work(ex.prepare(ldi, flow)) == 64 * 64 + 5 * 24 <= cpu.SMALL_WORK
+    before = numba.get_num_threads()
+    seen = []
+    try:
+        numba.set_num_threads(2)
+        CpuExecutor(on_step=lambda done: seen.append(numba.get_num_threads())).replay(ldi, flow, plan)
+        assert seen and set(seen) == {1}
+        assert numba.get_num_threads() == 2  # restored after the replay
+        big = np.where(np.isfinite(depth), depth, 7.0).astype(np.float32)[:1]  # one full layer of 128^2
+        ldi1 = make_ldi(np.ones((1, h, w, 3), np.float32), big)
+        flow1 = linear_flow(TIME, big, [off[:1]])
+        assert cpu.occupied_work(ex.prepare(ldi1, flow1)) > cpu.SMALL_WORK
+        seen.clear()
+        CpuExecutor(on_step=lambda done: seen.append(numba.get_num_threads())).replay(ldi1, flow1, plan)
+        assert set(seen) == {2}
+    finally:
+        numba.set_num_threads(before)
