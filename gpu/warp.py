@@ -412,6 +412,31 @@ def _occlusion_tile(cand, f, halo, ph, pw, hy0, hx0, y0, y1, x0, x1, h, w, radiu
     for j in range(key2.shape[0]):
         key2[j] = _INF
         best2[j] = -1
+    # per source of the refinement, once: can it reach a pixel without a candidate at all (its
+    # acceptance box in the tile holds one)? A source that cannot is skipped for every entry it
+    # neighbours (up to 9): its scatter would change nothing. live: 0 unknown, 1 no, 2 yes, over
+    # the bounding box of the window's sources +-1 (no table where that box is large)
+    sy0 = h
+    sy1 = -1
+    sx0 = w
+    sx1 = -1
+    for e in range(ph * pw):
+        r = halo[e]
+        if r >= 0:
+            ry = r // w
+            rx = r - ry * w
+            sy0 = min(sy0, ry)
+            sy1 = max(sy1, ry)
+            sx0 = min(sx0, rx)
+            sx1 = max(sx1, rx)
+    sy0 = max(0, sy0 - 1)
+    sy1 = min(h - 1, sy1 + 1)
+    sx0 = max(0, sx0 - 1)
+    sx1 = min(w - 1, sx1 + 1)
+    sw = sx1 - sx0 + 1
+    n_src = (sy1 - sy0 + 1) * sw
+    use_live = n_src <= 16 * ph * pw
+    live = np.zeros(n_src if use_live else 1, np.uint8)
     for py in range(ph):
         for px in range(pw):
             r = halo[py * pw + px]
@@ -435,6 +460,12 @@ def _occlusion_tile(cand, f, halo, ph, pw, hy0, hx0, y0, y1, x0, x1, h, w, radiu
                     rx = ux + ox
                     if rx < 0 or rx >= w:
                         continue
+                    if use_live:
+                        c = (ry - sy0) * sw + rx - sx0
+                        if live[c] == 0:
+                            live[c] = 2 if _reaches_empty(cand, f, ry * w + rx, y0, y1, x0, x1, empty, tw) else 1
+                        if live[c] == 1:
+                            continue
                     _scatter(cand, f, ry * w + rx, py, px, hy0, hx0, y0, y1, x0, x1, radius, kappa, key2, best2,
                              tile, True, best1)
     for y in range(y0, y1):
@@ -443,6 +474,25 @@ def _occlusion_tile(cand, f, halo, ph, pw, hy0, hx0, y0, y1, x0, x1, h, w, radiu
             if best1[j] < 0:
                 best1[j] = best2[j]
                 key1[j] = key2[j]
+
+
+@njit(inline="always")
+def _reaches_empty(cand, f, q, y0, y1, x0, x1, empty, tw):
+    """Whether source q's acceptance box (the pixel range :func:`_scatter` visits, before the
+    entry's window narrows it) holds a tile pixel without a candidate (``empty``: the summed-area
+    table of :func:`_occlusion_tile`)."""
+    qx = np.float64(cand[f, q, 0])
+    qy = np.float64(cand[f, q, 1])
+    m = np.float64(cand[f, q, 3])
+    if not (m > 0.0) or not (abs(qx) < 1e30) or not (abs(qy) < 1e30):
+        return False
+    ya = max(y0, int(math.floor(qy - m - 0.5)) + 1) - y0
+    yb = min(y1 - 1, int(math.ceil(qy + m - 0.5)) - 1) - y0 + 1
+    xa = max(x0, int(math.floor(qx - m - 0.5)) + 1) - x0
+    xb = min(x1 - 1, int(math.ceil(qx + m - 0.5)) - 1) - x0 + 1
+    if yb <= ya or xb <= xa:
+        return False
+    return empty[yb * tw + xb] - empty[ya * tw + xb] - empty[yb * tw + xa] + empty[ya * tw + xa] > 0
 
 
 @njit
