@@ -15,7 +15,8 @@ Per step, one tile-parallel kernel per stage, each over a compact list:
 
 1. **mark**: from the parent slots around every active tile (a halo of the search radius R)
    the bounding boxes of their sources, grown by the refinement and Jacobian reach, name the
-   (flow layer, tile) pairs whose flow the search and the shading will read;
+   (flow layer, tile) pairs whose flow the search and the shading will read, if the layer has
+   a valid pixel in the tile (an empty pair is never requested: its flow is never read);
 2. **request** (§5.3.1): the forward flow of those pairs only, valid pixels only (a layer
    that is empty in a tile costs nothing), then the Jacobian and magnification;
 3. **search** (§5.3.2, Alg. 2) per active tile and flow layer, skipped where the layer is empty
@@ -26,7 +27,8 @@ Per step, one tile-parallel kernel per stage, each over a compact list:
    is O(m^2) and the work per tile grows with (T + 2R)^2 / T^2 = 1 + 4R/T + ...: linear in p,
    not (2p+1)^2. The +-1 refinement, and the refinement around every entry where nothing is
    accepted (a disocclusion), are the same as :func:`gpu.cpu._search` (the latter also
-   scattered). Keys, acceptance and ties (the smaller source) are those of
+   scattered; a source of that refinement whose acceptance box holds no pixel without a
+   candidate is tested once per tile and skipped). Keys, acceptance and ties (the smaller source) are those of
    :mod:`gpu.executor`, so the NNF equals the gather's bit for bit (and the GL runtime's);
 4. **shade** the active tiles (:func:`gpu.cpu._shade`'s per-pixel code) into their new slots;
 5. **aggregate** when slots are released (see above).
