@@ -15,7 +15,8 @@ Per step, one tile-parallel kernel per stage, each over a compact list:
 
 1. **mark**: from the parent slots around every active tile (a halo of the search radius R)
    the bounding boxes of their sources, grown by the refinement and Jacobian reach, name the
-   (flow layer, tile) pairs whose flow the search and the shading will read;
+   (flow layer, tile) pairs whose flow the search and the shading will read, if the layer has
+   a valid pixel in the tile (an empty pair is never requested: its flow is never read);
 2. **request** (§5.3.1): the forward flow of those pairs only, valid pixels only (a layer
    that is empty in a tile costs nothing), then the Jacobian and magnification;
 3. **search** (§5.3.2, Alg. 2) per active tile and flow layer, skipped where the layer is empty
@@ -26,7 +27,8 @@ Per step, one tile-parallel kernel per stage, each over a compact list:
    is O(m^2) and the work per tile grows with (T + 2R)^2 / T^2 = 1 + 4R/T + ...: linear in p,
    not (2p+1)^2. The +-1 refinement, and the refinement around every entry where nothing is
    accepted (a disocclusion), are the same as :func:`gpu.cpu._search` (the latter also
-   scattered). Keys, acceptance and ties (the smaller source) are those of
+   scattered; a source of that refinement whose acceptance box holds no pixel without a
+   candidate is tested once per tile and skipped). Keys, acceptance and ties (the smaller source) are those of
    :mod:`gpu.executor`, so the NNF equals the gather's bit for bit (and the GL runtime's);
 4. **shade** the active tiles (:func:`gpu.cpu._shade`'s per-pixel code) into their new slots;
 5. **aggregate** when slots are released (see above).
@@ -56,10 +58,12 @@ COVERED = 2
 
 
 @njit(parallel=True)
-def mark_requests(active_list, slots, pool_bbox, n_ty, n_tx, tile, h, w, radius, reach, need, stamp):
+def mark_requests(active_list, slots, pool_bbox, n_ty, n_tx, tile, h, w, radius, reach, need, stamp, tile_valid):
     """need[f, t] = stamp for every (flow layer f, tile t) within ``reach`` px of the sources
     (bounding boxes ``pool_bbox (S, F, 4)`` = y0, y1, x0, x1 inclusive) of the parent slots
-    within ``radius`` px of an active tile."""
+    within ``radius`` px of an active tile, where the layer has a valid pixel (``tile_valid (F,
+    n_tiles)``, :func:`tile_valid_counts`: the request of an empty (layer, tile) pair writes
+    nothing, so it is not made)."""
     n_f = need.shape[0]
     for a in prange(active_list.shape[0]):
         t = active_list[a]
@@ -92,8 +96,21 @@ def mark_requests(active_list, slots, pool_bbox, n_ty, n_tx, tile, h, w, radius,
             for my in range(my0, my1 + 1):
                 for mx in range(mx0, mx1 + 1):
                     u = my * n_tx + mx
-                    if need[f, u] != stamp:
+                    if need[f, u] != stamp and tile_valid[f, u] > 0:
                         need[f, u] = stamp
+
+
+@njit
+def tile_valid_counts(valid, n_ty, n_tx, tile, h, w):
+    """(F, n_tiles) int32: the valid pixels of every flow layer in every tile."""
+    n_f = valid.shape[0]
+    out = np.zeros((n_f, n_ty * n_tx), np.int32)
+    for f in range(n_f):
+        for y in range(h):
+            for x in range(w):
+                if valid[f, y * w + x]:
+                    out[f, (y // tile) * n_tx + x // tile] += 1
+    return out
 
 
 @njit(parallel=True)
@@ -313,6 +330,16 @@ def search_tiles(active_list, slots, new_slots, pool_nnf, pool_depth, pool_nvali
                 for ux in range(ux0, ux1 + 1):
                     if pool_nvalid[slots[uy * n_tx + ux], f] > 0:
                         any_valid = True
+            if not any_valid:  # the layer is empty in the tile and its halo: nothing to search
+                for j in range(tt):
+                    pool_nnf[s_new, f, j] = -1
+                    pool_depth[s_new, f, j] = np.float32(np.inf)
+                pool_nvalid[s_new, f] = 0
+                pool_bbox[s_new, f, 0] = h
+                pool_bbox[s_new, f, 1] = -1
+                pool_bbox[s_new, f, 2] = w
+                pool_bbox[s_new, f, 3] = -1
+                continue
             for j in range(tt):
                 key1[j] = _INF
                 best1[j] = -1
@@ -387,6 +414,31 @@ def _occlusion_tile(cand, f, halo, ph, pw, hy0, hx0, y0, y1, x0, x1, h, w, radiu
     for j in range(key2.shape[0]):
         key2[j] = _INF
         best2[j] = -1
+    # per source of the refinement, once: can it reach a pixel without a candidate at all (its
+    # acceptance box in the tile holds one)? A source that cannot is skipped for every entry it
+    # neighbours (up to 9): its scatter would change nothing. live: 0 unknown, 1 no, 2 yes, over
+    # the bounding box of the window's sources +-1 (no table where that box is large)
+    sy0 = h
+    sy1 = -1
+    sx0 = w
+    sx1 = -1
+    for e in range(ph * pw):
+        r = halo[e]
+        if r >= 0:
+            ry = r // w
+            rx = r - ry * w
+            sy0 = min(sy0, ry)
+            sy1 = max(sy1, ry)
+            sx0 = min(sx0, rx)
+            sx1 = max(sx1, rx)
+    sy0 = max(0, sy0 - 1)
+    sy1 = min(h - 1, sy1 + 1)
+    sx0 = max(0, sx0 - 1)
+    sx1 = min(w - 1, sx1 + 1)
+    sw = sx1 - sx0 + 1
+    n_src = (sy1 - sy0 + 1) * sw
+    use_live = n_src <= 16 * ph * pw
+    live = np.zeros(n_src if use_live else 1, np.uint8)
     for py in range(ph):
         for px in range(pw):
             r = halo[py * pw + px]
@@ -410,6 +462,12 @@ def _occlusion_tile(cand, f, halo, ph, pw, hy0, hx0, y0, y1, x0, x1, h, w, radiu
                     rx = ux + ox
                     if rx < 0 or rx >= w:
                         continue
+                    if use_live:
+                        c = (ry - sy0) * sw + rx - sx0
+                        if live[c] == 0:
+                            live[c] = 2 if _reaches_empty(cand, f, ry * w + rx, y0, y1, x0, x1, empty, tw) else 1
+                        if live[c] == 1:
+                            continue
                     _scatter(cand, f, ry * w + rx, py, px, hy0, hx0, y0, y1, x0, x1, radius, kappa, key2, best2,
                              tile, True, best1)
     for y in range(y0, y1):
@@ -418,6 +476,25 @@ def _occlusion_tile(cand, f, halo, ph, pw, hy0, hx0, y0, y1, x0, x1, h, w, radiu
             if best1[j] < 0:
                 best1[j] = best2[j]
                 key1[j] = key2[j]
+
+
+@njit(inline="always")
+def _reaches_empty(cand, f, q, y0, y1, x0, x1, empty, tw):
+    """Whether source q's acceptance box (the pixel range :func:`_scatter` visits, before the
+    entry's window narrows it) holds a tile pixel without a candidate (``empty``: the summed-area
+    table of :func:`_occlusion_tile`)."""
+    qx = np.float64(cand[f, q, 0])
+    qy = np.float64(cand[f, q, 1])
+    m = np.float64(cand[f, q, 3])
+    if not (m > 0.0) or not (abs(qx) < 1e30) or not (abs(qy) < 1e30):
+        return False
+    ya = max(y0, int(math.floor(qy - m - 0.5)) + 1) - y0
+    yb = min(y1 - 1, int(math.ceil(qy + m - 0.5)) - 1) - y0 + 1
+    xa = max(x0, int(math.floor(qx - m - 0.5)) + 1) - x0
+    xb = min(x1 - 1, int(math.ceil(qx + m - 0.5)) - 1) - x0 + 1
+    if yb <= ya or xb <= xa:
+        return False
+    return empty[yb * tw + xb] - empty[ya * tw + xb] - empty[yb * tw + xa] + empty[ya * tw + xa] > 0
 
 
 @njit
@@ -429,6 +506,10 @@ def _disocclusion_gather(cand, f, halo, ph, pw, hy0, hx0, y0, y1, x0, x1, h, w, 
     entry is refined around only at pixels inside it (the result is that of the plain gather)."""
     tw = tile + 1
     box = np.empty((ph * pw, 4), np.int32)  # y0, y1, x0, x1 inclusive; y0 > y1: none
+    uy0 = y1  # the union of the boxes: no pixel outside it can get a candidate
+    uy1 = y0 - 1
+    ux0 = x1
+    ux1 = x0 - 1
     for py in range(ph):
         for px in range(pw):
             e = py * pw + px
@@ -467,9 +548,14 @@ def _disocclusion_gather(cand, f, halo, ph, pw, hy0, hx0, y0, y1, x0, x1, h, w, 
             box[e, 1] = by1
             box[e, 2] = bx0
             box[e, 3] = bx1
-    for y in range(y0, y1):
+            if by0 <= by1 and bx0 <= bx1:
+                uy0 = min(uy0, by0)
+                uy1 = max(uy1, by1)
+                ux0 = min(ux0, bx0)
+                ux1 = max(ux1, bx1)
+    for y in range(max(y0, uy0), min(y1, uy1 + 1)):
         cy = y + 0.5
-        for x in range(x0, x1):
+        for x in range(max(x0, ux0), min(x1, ux1 + 1)):
             j = (y - y0) * tile + (x - x0)
             if best1[j] >= 0:
                 continue
