@@ -107,7 +107,6 @@ def occupied_work(scene: ex.Prepared) -> int:
     return int(np.count_nonzero(scene.valid))
 
 
-_KAPPA = ex.DISTANCE_WEIGHT
 _INF = np.inf
 
 

@@ -591,20 +591,6 @@ def aggregation_row(plan: Plan, i: int) -> tuple[np.ndarray, np.ndarray]:
     return np.array(indices[a:b], np.int64), np.ascontiguousarray(vals)
 
 
-def accumulate_numpy(acc_rgb, acc_w, rgb, defined, outputs, weights, covered=None, acc_cov=None) -> None:
-    """NumPy form of the per-sample accumulation (the CPU executor does it with numba).
-
-    ``covered`` (H, W) bool and ``acc_cov`` (n_o, H, W) add the coverage accumulator; rgb is 0
-    where a defined pixel is not covered (the environment)."""
-    d = defined[..., None].astype(np.float64)
-    for o, a in zip(outputs, weights):
-        aw = a[None, None, :] * d
-        acc_rgb[o] += aw * rgb if a.size == 3 else aw * rgb.astype(np.float64)
-        acc_w[o] += aw
-        if acc_cov is not None:
-            acc_cov[o] += float(np.mean(a)) * (defined & covered)
-
-
 def finalize(acc_rgb: np.ndarray, acc_w: np.ndarray, total: np.ndarray, premultiplied: bool = False,
              acc_cov: np.ndarray | None = None) -> np.ndarray:
     """(n_o, H, W, 4) float32 RGBA from the accumulators: acc_rgb (n_o, H, W, 3), acc_w
