@@ -676,6 +676,10 @@ def cmd_view(args) -> int:
     display = ocio_display(args.ocio_display, args.ocio_view)
     session = open_session(args.scene, _bake_settings(args), backend=args.backend, reference=args.reference, log=_err,
                            display=display)
+    if args.mode not in session.modes():
+        raise MinwarpError(f"--mode {args.mode}: this plan's outputs offer {', '.join(session.modes())}")
+    session.set_mode(args.mode)  # the mode the window opens in (and --screenshot saves)
+    session.scrub(args.index)
     if args.screenshot is not None and not os.environ.get("DISPLAY"):  # headless: the same pixels, no window
         session.start_replay()
         session.wait()
@@ -889,6 +893,11 @@ def _parser() -> argparse.ArgumentParser:
                            "default: the PNG previews' sRGB encoding)")
     view.add_argument("--ocio-view", default=None, metavar="NAME",
                       help="the OCIO view of --ocio-display (default: the config's default view)")
+    view.add_argument("--mode", choices=("beauty", "left", "right", "anaglyph", "layer", "depth", "flow"),
+                      default="beauty", help="the output mode to open in (keys 1-7; default beauty)")
+    view.add_argument("--index", type=int, default=0, metavar="K",
+                      help="the scrubber's position to open at: light-field view, upsampled frame, LDI layer "
+                           "or flow sample (0-based, clamped; default 0)")
     view.add_argument("--screenshot", type=Path, default=None, metavar="OUT.png",
                       help="save the viewport 1:1 once the replay has finished, then exit")
     _verbosity_args(view)

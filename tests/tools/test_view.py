@@ -135,6 +135,26 @@ def test_an_ocio_display_transforms_the_viewport(tmp_path, capsys):
     assert not (tmp_path / "x.png").exists()
 
 
+def test_a_screenshot_of_each_mode(tmp_path, capsys, monkeypatch):
+    """`--mode` / `--index` open the viewer (and its `--screenshot`) in a mode: the depth mode's and
+    LDI layer 2's screenshots are those modes' viewports; a mode the plan lacks is one line."""
+    monkeypatch.delenv("DISPLAY", raising=False)  # the headless path: the same pixels as the window
+    scene = _scene(tmp_path / "s.usda")
+    common = ["view", str(scene), "--res", "48x40", "--shading", "albedo", "--backend", "cpu", "-q"]
+    assert main([*common, "--mode", "depth", "--screenshot", str(tmp_path / "d.png")]) == 0
+    assert main([*common, "--mode", "layer", "--index", "1", "--screenshot", str(tmp_path / "l.png")]) == 0
+    session = open_session(scene, _settings(), backend="cpu")
+    session.set_mode("depth")
+    np.testing.assert_array_equal(_png(tmp_path / "d.png"), session.viewport())
+    session.set_mode("layer")
+    session.scrub(1)
+    np.testing.assert_array_equal(_png(tmp_path / "l.png"), session.viewport())
+    assert not np.array_equal(_png(tmp_path / "d.png"), _png(tmp_path / "l.png"))
+    assert main([*common, "--mode", "anaglyph", "--screenshot", str(tmp_path / "a.png")]) == 2
+    assert "--mode anaglyph: this plan's outputs offer beauty" in capsys.readouterr().err.strip().splitlines()[-1]
+    assert not (tmp_path / "a.png").exists()
+
+
 def test_a_click_refocuses_without_reshading(tmp_path):
     scene = _scene(tmp_path / "s.usda")
     session = open_session(scene, _settings(), backend="cpu")
