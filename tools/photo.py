@@ -244,12 +244,32 @@ def author_stage(photo: Photo, folder: Path, *, fstop: float = 0.0, aperture: fl
     camera is view U instead of view 0, with the principal point minwarp's views have there (they
     converge at the focus distance), so the root LDI is rendered from U and a pinhole render is the
     novel view itself, one resampling of the photo. For a pair, view 1 is the right camera exactly."""
-    from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
-
-    from flowschema.images import encode_exr
+    from pxr import Usd, UsdGeom
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
+    stage = Usd.Stage.CreateNew(str(folder / "photo.usdc"))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    root = UsdGeom.Xform.Define(stage, "/Photo")
+    stage.SetDefaultPrim(root.GetPrim())
+    _author_surface(stage, photo, folder)
+    _author_camera(stage, photo, fstop=fstop, aperture=aperture, sensor_width_mm=sensor_width_mm,
+                   focus_distance=focus_distance, camera_motion=camera_motion, view=view, baseline=baseline)
+    stage.SetStartTimeCode(1.0)
+    stage.SetEndTimeCode(1.0)
+    stage.GetRootLayer().Save()
+    return folder / "photo.usdc"
+
+
+def _author_surface(stage, photo: Photo, folder: Path) -> None:
+    """``/Photo/Surface``: a quad per valid pixel at its depth (corners shared within
+    :data:`EDGE_TOLERANCE`, module doc), textured with the photo (``folder/photo.color.exr``,
+    linear, pixel centres on texel centres) through a UsdPreviewSurface."""
+    from pxr import Sdf, UsdGeom, UsdShade, Vt
+
+    from flowschema.images import encode_exr
+
     w, h = photo.size
     k = photo.intrinsics
     z = photo.depth
@@ -275,11 +295,6 @@ def author_stage(photo: Photo, folder: Path, *, fstop: float = 0.0, aperture: fl
 
     texture = folder / "photo.color.exr"
     encode_exr(texture, np.concatenate([photo.color, np.ones((h, w, 1))], axis=-1).astype(np.float32))
-    stage = Usd.Stage.CreateNew(str(folder / "photo.usdc"))
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
-    root = UsdGeom.Xform.Define(stage, "/Photo")
-    stage.SetDefaultPrim(root.GetPrim())
     mesh = UsdGeom.Mesh.Define(stage, "/Photo/Surface")
     mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points.astype(np.float32)))
     mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(n, 4, np.int32)))
@@ -306,6 +321,19 @@ def author_stage(photo: Photo, folder: Path, *, fstop: float = 0.0, aperture: fl
     material.CreateSurfaceOutput().ConnectToSource(surface.ConnectableAPI(), "surface")
     UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(material)
 
+
+
+def _author_camera(stage, photo: Photo, *, fstop: float, aperture: float | None, sensor_width_mm: float,
+                   focus_distance: float | None, camera_motion: tuple[float, ...] | None, view: float,
+                   baseline: float | None) -> None:
+    """:data:`CAMERA_PATH`: the photo's intrinsics, lens, focus distance (module doc), placed at
+    view ``view`` (:func:`author_stage`), with ``camera_motion`` over the shutter."""
+    from pxr import Gf, UsdGeom
+
+    w, h = photo.size
+    k = photo.intrinsics
+    z = photo.depth
+    valid = np.isfinite(z)
     cam = UsdGeom.Camera.Define(stage, CAMERA_PATH)
     focal_m = k.fx * sensor_width_mm / 1000.0 / w  # scene units (metres)
     cam.CreateFocalLengthAttr(focal_m * 10.0)  # USD: tenths of a scene unit
@@ -352,10 +380,6 @@ def author_stage(photo: Photo, folder: Path, *, fstop: float = 0.0, aperture: fl
         cam.CreateShutterCloseAttr(0.5)
     else:
         xform.AddTranslateOp().Set(offset)
-    stage.SetStartTimeCode(1.0)
-    stage.SetEndTimeCode(1.0)
-    stage.GetRootLayer().Save()
-    return folder / "photo.usdc"
 
 
 def fill_holes(images: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
