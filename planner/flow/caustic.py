@@ -38,9 +38,9 @@ from flowschema.domain import SampleDomain
 from flowschema.ldi import Ldi
 from planner.caustic_layers import caustic_source, photon_texels
 from planner.caustics import photon_numbers, trace_photons
-from planner.flow.compose import FlowContext, sample_values
+from planner.flow.compose import FlowContext
 from planner.flow.object import surface_points
-from planner.flow.shadow import _camera_flow, _light, densify
+from planner.flow.shadow import _camera_flow, _light, densify, flow_from_root
 from planner.raytrace import RayScene
 
 #: photons re-sent per sample for the flow (the first ones of the root caustic's set): the flow
@@ -93,13 +93,7 @@ def caustic_flow(ldi: Ldi, layer: int, light_index: int, domain: SampleDomain, s
             r_t = r_t + densify(disp, has.astype(np.float64), object_map).reshape(-1, 3)[pix]
         return _camera_flow(snap, r_t, v, ctx, w, h, ldi.frame_size)
 
-    f0 = project_sample(sample_values(domain, np.zeros(domain.n_d)))
-    ys, xs = np.divmod(pix, w)
-    root_px = np.stack([xs + 0.5, ys + 0.5, ldi.depth[layer].reshape(-1)[pix].astype(np.float64)], axis=-1)
-    out = np.full((samples.shape[0], h * w, 3), np.nan)
-    for i, s in enumerate(samples):
-        out[i, pix] = root_px + (project_sample(sample_values(domain, s)) - f0)
-    return out.reshape(samples.shape[0], h, w, 3), support.reshape(h, w)
+    return flow_from_root(project_sample, domain, samples, ldi, layer, pix), support.reshape(h, w)
 
 
 def texel_displacement(root, moved, index: np.ndarray, flat: np.ndarray, weight: np.ndarray,

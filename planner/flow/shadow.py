@@ -146,13 +146,24 @@ def shadow_flow(
             r_t = r_t + densify(disp.reshape(h, w, 3), weight.reshape(h, w), object_map).reshape(-1, 3)[pix]
         return _camera_flow(snap, r_t, v, ctx, w, h, ldi.frame_size)
 
+    return flow_from_root(project_sample, domain, samples, ldi, layer, pix), sil.reshape(h, w)
+
+
+def flow_from_root(project_sample, domain: SampleDomain, samples: np.ndarray, ldi: Ldi, layer: int,
+                   pix: np.ndarray) -> np.ndarray:
+    """(n_s, H, W, 3) float64 flow of LDI ``layer``'s texels ``pix`` (flat indices; NaN elsewhere):
+    each texel's root position (pixel centre, depth) moved by ``project_sample(values) -
+    project_sample(root values)``, so the flow is exact at the root whatever the projection's
+    error. ``project_sample(v) -> (len(pix), 3)``: the texels' screen position and depth at sample
+    values ``v`` (:func:`planner.flow.compose.sample_values`)."""
+    h, w = ldi.height, ldi.width
     f0 = project_sample(sample_values(domain, np.zeros(domain.n_d)))
     ys, xs = np.divmod(pix, w)
     root = np.stack([xs + 0.5, ys + 0.5, ldi.depth[layer].reshape(-1)[pix].astype(np.float64)], axis=-1)
     out = np.full((samples.shape[0], h * w, 3), np.nan)
     for i, s in enumerate(samples):
         out[i, pix] = root + (project_sample(sample_values(domain, s)) - f0)
-    return out.reshape(samples.shape[0], h, w, 3), sil.reshape(h, w)
+    return out.reshape(samples.shape[0], h, w, 3)
 
 
 def _camera_flow(snap: SceneSnapshot, world: np.ndarray, v: dict, ctx: FlowContext, w: int, h: int,

@@ -37,30 +37,20 @@ def test_stereo_eyes_match_their_references(tmp_path, focus):
     """Each eye of `render --outputs stereo` is closer to `reference --view=+-1` of its own eye
     than of the other one, and covers the frame (it was black without a focus distance)."""
     import OpenImageIO as oiio
-    from pxr import Gf, Usd, UsdGeom
+    from pxr import Usd, UsdGeom
 
     from flowschema.images import read_rgba
+    from tests.tools.test_view import _scene
     from tools.cli import main
     from tools.quality import ssim_psnr
 
-    path = tmp_path / "s.usda"
-    stage = Usd.Stage.CreateNew(str(path))
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-    cam = UsdGeom.Camera.Define(stage, "/World/Camera")
-    cam.AddTranslateOp().Set(Gf.Vec3d(0, 0, 20))
-    cam.CreateFocalLengthAttr(35.0)
-    cam.CreateHorizontalApertureAttr(36.0)
-    cam.CreateVerticalApertureAttr(36.0)
+    path = _scene(tmp_path / "s.usda", fstop=0.0)  # a near ball before a far wall, pinhole
+    stage = Usd.Stage.Open(str(path))
+    cam = UsdGeom.Camera(stage.GetPrimAtPath("/World/Camera"))
     if focus:
-        cam.CreateFocusDistanceAttr(focus)
-    wall = UsdGeom.Mesh.Define(stage, "/World/Wall")
-    wall.CreatePointsAttr([(-20, -20, -5), (20, -20, -5), (20, 20, -5), (-20, 20, -5)])
-    wall.CreateFaceVertexCountsAttr([4])
-    wall.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
-    wall.CreateDisplayColorAttr([Gf.Vec3f(0.8, 0.8, 0.6)])
-    ball = UsdGeom.Sphere.Define(stage, "/World/Ball")
-    ball.CreateRadiusAttr(2.0)
-    ball.CreateDisplayColorAttr([Gf.Vec3f(0.9, 0.2, 0.1)])
+        cam.GetFocusDistanceAttr().Set(focus)
+    else:
+        cam.GetFocusDistanceAttr().Clear()  # unset: USD's 0
     stage.GetRootLayer().Save()
     common = [str(path), "--res", "32x32", "--shading", "albedo", "--baseline", "2", "-q"]
     assert main(["render", *common, "--outputs", "stereo", "--backend", "cpu", "-o", str(tmp_path / "st.exr")]) == 0

@@ -128,14 +128,7 @@ def test_the_right_view_of_a_stereo_pair(motorcycle, tmp_path):
     left = srgb_decode(_read(d / "left.png") / 255.0)
     truth = srgb_decode(_read(d / "right.png") / 255.0)
     disp = np.load(d / "disp.npy")
-    h, w = disp.shape
-    splat = np.zeros((h, w, 3))
-    best = np.full((h, w), -np.inf)
-    for y, x in zip(*np.nonzero(disp > 0)):
-        xr = int(round(x - disp[y, x]))
-        if 0 <= xr < w and disp[y, x] > best[y, xr]:
-            best[y, xr], splat[y, xr] = disp[y, x], left[y, x]
-    covisible = np.isfinite(best)
+    splat, covisible = _splat_right(left, disp)
     psnr = lambda a, b: -10 * np.log10(np.mean((a[covisible] - b[covisible]) ** 2))  # noqa: E731
     ours, plain, unwarped = psnr(np.clip(right[..., :3], 0, 1), truth), psnr(splat, truth), psnr(left, truth)
     print(f"right view: minwarp {ours:.2f} dB, plain splat {plain:.2f} dB, the left image itself {unwarped:.2f} dB "
